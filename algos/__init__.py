@@ -1,0 +1,1 @@
+"""Agents, losses, planners, replay and training loops. Sees environments only through TorchRL."""

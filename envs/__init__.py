@@ -1,0 +1,1 @@
+"""Environments: anatomy, tasks, observation, reward, metrics and the TorchRL/Gymnasium wrappers."""

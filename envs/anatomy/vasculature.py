@@ -1,0 +1,395 @@
+"""The vessel graph: named centerline polylines with a lumen radius per point.
+
+A `Vasculature` is the static description of one patient's arteries, in millimetres, in the
+patient frame used by stEVE: +z cranial, +x patient-left, -y anterior.
+
+Topology. Every vessel but one (the root) has a `parent`; its first centerline point lies on
+the parent's centerline (at `attach_index`, the nearest parent point). Vessels are directed
+the way a device travels them from the femoral access: the root is the right common femoral
+artery, the aorta runs from the iliac bifurcation up and over the arch, and every branch runs
+away from its origin. Path lengths and routes are computed on the undirected graph, so the
+direction only fixes where each vessel attaches.
+
+The class holds geometry and validation only. Distances, meshes and paths are computed by
+their own modules (`sdf`, `mesh`, `pathfinder`) and offered here as conveniences.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+FORMAT_NAME = "thrombonav.vasculature"
+FORMAT_VERSION = 1
+
+#: Canonical vessel names and what they are. Loaders accept these names only.
+VESSEL_DESCRIPTIONS: dict[str, str] = {
+    "right_common_femoral": "right common femoral artery (the access vessel, root of the graph)",
+    "right_external_iliac": "right external iliac artery",
+    "right_common_iliac": "right common iliac artery, up to the aortic bifurcation",
+    "left_common_iliac": "left common iliac artery, from the aortic bifurcation",
+    "left_external_iliac": "left external iliac artery",
+    "left_common_femoral": "left common femoral artery",
+    "abdominal_aorta": "abdominal aorta, from the aortic bifurcation to the diaphragm",
+    "descending_thoracic_aorta": "descending thoracic aorta, from the diaphragm to the isthmus",
+    "aortic_arch": "aortic arch, from the isthmus over the top to the ascending aorta",
+    "ascending_aorta": "ascending aorta, from the arch down to the aortic root",
+    "brachiocephalic_trunk": "brachiocephalic trunk (BCT)",
+    "right_subclavian": "right subclavian artery",
+    "right_common_carotid": "right common carotid artery (RCCA)",
+    "left_common_carotid": "left common carotid artery (LCCA)",
+    "left_subclavian": "left subclavian artery (LSA)",
+    "right_internal_carotid": "right internal carotid artery (ICA)",
+    "right_external_carotid": "right external carotid artery (ECA)",
+    "left_internal_carotid": "left internal carotid artery (ICA)",
+    "left_external_carotid": "left external carotid artery (ECA)",
+    "right_vertebral": "right vertebral artery",
+    "left_vertebral": "left vertebral artery",
+}
+VESSEL_NAMES: tuple[str, ...] = tuple(VESSEL_DESCRIPTIONS)
+ARCH_TYPES: tuple[str, ...] = ("I", "II", "III")
+BRANCHING_PATTERNS: tuple[str, ...] = ("normal", "bovine")
+
+#: A child's first point may sit at most this far outside its parent's lumen (in parent radii).
+ATTACH_TOLERANCE_RADII = 1.0
+
+
+class VasculatureError(ValueError):
+    """A vasculature description is invalid; the message names the source and the element."""
+
+
+@dataclass(frozen=True)
+class Vessel:
+    """One named artery: a centerline polyline (N, 3) mm with a lumen radius (N,) mm per point."""
+
+    name: str
+    points_mm: np.ndarray
+    radii_mm: np.ndarray
+    parent: str | None = None
+
+    @property
+    def segment_lengths_mm(self) -> np.ndarray:
+        return np.linalg.norm(np.diff(self.points_mm, axis=0), axis=1)
+
+    @property
+    def arc_length_mm(self) -> np.ndarray:
+        """Cumulative arc length at each point, starting at 0."""
+        return np.concatenate([[0.0], np.cumsum(self.segment_lengths_mm)])
+
+    @property
+    def length_mm(self) -> float:
+        return float(self.segment_lengths_mm.sum())
+
+    def point_at(self, arc_mm: float) -> tuple[np.ndarray, float]:
+        """The centerline point and radius at arc length `arc_mm` (clamped to the vessel)."""
+        s = self.arc_length_mm
+        arc = float(np.clip(arc_mm, 0.0, s[-1]))
+        point = np.array([np.interp(arc, s, self.points_mm[:, k]) for k in range(3)])
+        return point, float(np.interp(arc, s, self.radii_mm))
+
+
+def _validate_vessel(vessel: Vessel, source: str) -> Vessel:
+    where = f"{source}: vessel {vessel.name!r}"
+    if vessel.name not in VESSEL_DESCRIPTIONS:
+        raise VasculatureError(
+            f"{source}: unknown vessel name {vessel.name!r}; valid names are {', '.join(VESSEL_NAMES)}"
+        )
+    points = np.asarray(vessel.points_mm, dtype=np.float64)
+    radii = np.asarray(vessel.radii_mm, dtype=np.float64)
+    if points.ndim != 2 or points.shape[1] != 3:
+        raise VasculatureError(f"{where}: points must have shape (N, 3), got {points.shape}")
+    if len(points) < 2:
+        raise VasculatureError(f"{where}: needs at least 2 centerline points, got {len(points)}")
+    if radii.shape != (len(points),):
+        raise VasculatureError(f"{where}: {radii.shape[0] if radii.ndim else 0} radii for {len(points)} points")
+    if not np.all(np.isfinite(points)):
+        bad = int(np.argwhere(~np.isfinite(points))[0, 0])
+        raise VasculatureError(f"{where}: point {bad} is not finite: {points[bad].tolist()}")
+    bad_radius = np.flatnonzero(~(radii > 0.0))  # catches NaN too
+    if bad_radius.size:
+        i = int(bad_radius[0])
+        raise VasculatureError(f"{where}: radius at point {i} is {radii[i]!r}; radii must be finite and > 0 mm")
+    if not np.all(np.isfinite(radii)):
+        i = int(np.flatnonzero(~np.isfinite(radii))[0])
+        raise VasculatureError(f"{where}: radius at point {i} is {radii[i]!r}; radii must be finite and > 0 mm")
+    seg = np.linalg.norm(np.diff(points, axis=0), axis=1)
+    if np.any(seg <= 1e-9):
+        i = int(np.flatnonzero(seg <= 1e-9)[0])
+        raise VasculatureError(f"{where}: points {i} and {i + 1} coincide; centerline points must be distinct")
+    return Vessel(vessel.name, points, radii, vessel.parent)
+
+
+def _nearest_point_index(points: np.ndarray, query: np.ndarray) -> int:
+    return int(np.argmin(np.linalg.norm(points - query, axis=1)))
+
+
+@dataclass
+class Vasculature:
+    """A validated vessel graph plus its clinical descriptors.
+
+    `arch_type` and `branching` are what the generator (or the user) declares; the measured
+    elevation ratio is available from `elevation_ratio()` so the two can be checked.
+    """
+
+    name: str
+    vessels: dict[str, Vessel]
+    arch_type: str | None = None
+    branching: str | None = None
+    metadata: dict = field(default_factory=dict)
+    source: str = "<memory>"
+
+    def __post_init__(self) -> None:
+        self.vessels = {name: _validate_vessel(v, self.source) for name, v in self.vessels.items()}
+        if self.arch_type is not None and self.arch_type not in ARCH_TYPES:
+            raise VasculatureError(f"{self.source}: arch_type {self.arch_type!r} is not one of {ARCH_TYPES}")
+        if self.branching is not None and self.branching not in BRANCHING_PATTERNS:
+            raise VasculatureError(
+                f"{self.source}: branching {self.branching!r} is not one of {BRANCHING_PATTERNS}"
+            )
+        self._check_topology()
+
+    # ----------------------------------------------------------------- topology
+    def _check_topology(self) -> None:
+        roots = [v.name for v in self.vessels.values() if v.parent is None]
+        if len(roots) != 1:
+            raise VasculatureError(
+                f"{self.source}: exactly one vessel must have no parent (the root); found {roots or 'none'}"
+            )
+        self.attach_index: dict[str, int] = {}
+        for vessel in self.vessels.values():
+            if vessel.parent is None:
+                continue
+            if vessel.parent not in self.vessels:
+                raise VasculatureError(
+                    f"{self.source}: vessel {vessel.name!r} names parent {vessel.parent!r}, "
+                    f"which is not in this vasculature (vessels: {', '.join(self.vessels)})"
+                )
+            parent = self.vessels[vessel.parent]
+            k = _nearest_point_index(parent.points_mm, vessel.points_mm[0])
+            gap = float(np.linalg.norm(parent.points_mm[k] - vessel.points_mm[0]))
+            limit = ATTACH_TOLERANCE_RADII * float(parent.radii_mm[k]) + 1e-6
+            if gap > limit:
+                raise VasculatureError(
+                    f"{self.source}: vessel {vessel.name!r} is disconnected: its first point is "
+                    f"{gap:.2f} mm from parent {parent.name!r} (at most {limit:.2f} mm allowed)"
+                )
+            self.attach_index[vessel.name] = k
+        # Cycles: walking parents from any vessel must reach the root.
+        for name in self.vessels:
+            seen = set()
+            while name is not None:
+                if name in seen:
+                    raise VasculatureError(f"{self.source}: parent links form a cycle through {name!r}")
+                seen.add(name)
+                name = self.vessels[name].parent
+
+    @property
+    def vessel_names(self) -> list[str]:
+        return list(self.vessels)
+
+    @property
+    def root(self) -> str:
+        return next(v.name for v in self.vessels.values() if v.parent is None)
+
+    def children(self, name: str) -> list[str]:
+        return [v.name for v in self.vessels.values() if v.parent == name]
+
+    def has(self, *names: str) -> bool:
+        return all(n in self.vessels for n in names)
+
+    def ancestry(self, name: str) -> list[str]:
+        """Vessel names from `name` up to the root, inclusive."""
+        chain = []
+        while name is not None:
+            chain.append(name)
+            name = self.vessels[name].parent
+        return chain
+
+    def route_points(self, start: str, end: str) -> np.ndarray:
+        """The centerline from the first point of `start` to the last point of `end`.
+
+        `end` must descend from `start` (like ICA from CCA); the route follows `start` up to
+        the attach point of the next vessel on the way, then that vessel, and so on.
+        """
+        chain = self.ancestry(end)
+        if start not in chain:
+            raise VasculatureError(f"{self.source}: {end!r} does not branch off {start!r}")
+        chain = chain[: chain.index(start) + 1][::-1]  # start ... end
+        pieces = []
+        for here, nxt in zip(chain[:-1], chain[1:], strict=True):
+            k = self.attach_index[nxt]
+            pieces.append(self.vessels[here].points_mm[: k + 1])
+        pieces.append(self.vessels[end].points_mm)
+        # Drop a duplicated junction point where a child starts on its parent's point.
+        route = [pieces[0]]
+        for piece in pieces[1:]:
+            if np.linalg.norm(route[-1][-1] - piece[0]) < 1e-9:
+                piece = piece[1:]
+            route.append(piece)
+        return np.concatenate(route)
+
+    # ----------------------------------------------------------------- descriptors
+    def tortuosity(self, side: str) -> float:
+        """Carotid tortuosity by the distance metric (Bullitt et al. 2003).
+
+        Measured along the CCA -> ICA route of `side` ("right" or "left"): from the CCA origin
+        (its first centerline point) to the ICA's last centerline point, as the route's arc
+        length divided by the straight distance between those two end points.
+        """
+        if side not in ("right", "left"):
+            raise ValueError(f"side must be 'right' or 'left', got {side!r}")
+        cca, ica = f"{side}_common_carotid", f"{side}_internal_carotid"
+        if not self.has(cca, ica):
+            raise VasculatureError(f"{self.source}: tortuosity({side!r}) needs {cca!r} and {ica!r}")
+        route = self.route_points(cca, ica)
+        arc = float(np.linalg.norm(np.diff(route, axis=0), axis=1).sum())
+        chord = float(np.linalg.norm(route[-1] - route[0]))
+        return arc / chord
+
+    def elevation_ratio(self) -> float:
+        """Arch elevation: height of the BCT origin below the top of the arch, in LCCA diameters.
+
+        The top of the arch is the highest point of its outer wall (max of z + r over the arch
+        centerline). The BCT origin is where the BCT centerline leaves the arch lumen. The LCCA
+        diameter is taken at its origin. Type I < 1, type II 1-2, type III > 2 (Madhwal 2008).
+        """
+        arch = self.vessels["aortic_arch"]
+        bct = self.vessels["brachiocephalic_trunk"]
+        lcca = self.vessels["left_common_carotid"]
+        top = float(np.max(arch.points_mm[:, 2] + arch.radii_mm))
+        k = self.attach_index["brachiocephalic_trunk"]
+        center, radius = arch.points_mm[k], float(arch.radii_mm[k])
+        outside = np.linalg.norm(bct.points_mm - center, axis=1) >= radius
+        i = int(np.argmax(outside)) if outside.any() else len(bct.points_mm) - 1
+        origin_z = float(bct.points_mm[i, 2])
+        return (top - origin_z) / (2.0 * float(lcca.radii_mm[0]))
+
+    def measured_arch_type(self) -> str:
+        ratio = self.elevation_ratio()
+        return "I" if ratio < 1.0 else ("II" if ratio <= 2.0 else "III")
+
+    def total_centerline_length_mm(self) -> float:
+        return float(sum(v.length_mm for v in self.vessels.values()))
+
+    def bounds_mm(self) -> tuple[np.ndarray, np.ndarray]:
+        """Axis-aligned bounding box of the lumen (centerlines inflated by their radii)."""
+        pts = np.concatenate([v.points_mm for v in self.vessels.values()])
+        rad = np.concatenate([v.radii_mm for v in self.vessels.values()])
+        return (pts - rad[:, None]).min(axis=0), (pts + rad[:, None]).max(axis=0)
+
+    # ----------------------------------------------------------------- conveniences over other modules
+    def surface_mesh(self, **kwargs):
+        """Watertight lumen surface as a `trimesh.Trimesh` in mm (see `envs.anatomy.mesh`)."""
+        from envs.anatomy.mesh import lumen_surface_mesh
+
+        return lumen_surface_mesh(self, **kwargs)
+
+    def signed_distance(self, points_mm: np.ndarray, scale: tuple[float, float] = (1.0, 1.0)) -> np.ndarray:
+        """Signed distance (N,) mm to the lumen wall, negative inside (see `envs.anatomy.sdf`)."""
+        from envs.anatomy.sdf import signed_distance
+
+        return signed_distance(self, points_mm, scale=scale)
+
+    def path_length(self, points_mm: np.ndarray, target_mm: np.ndarray) -> np.ndarray:
+        """Path length (N,) mm along the centerlines from each point to `target_mm`."""
+        from envs.anatomy.pathfinder import Pathfinder
+
+        return Pathfinder(self).path_length(points_mm, target_mm)
+
+    # ----------------------------------------------------------------- serialisation
+    def to_dict(self) -> dict:
+        return {
+            "format": FORMAT_NAME,
+            "version": FORMAT_VERSION,
+            "name": self.name,
+            "arch_type": self.arch_type,
+            "branching": self.branching,
+            "metadata": self.metadata,
+            "vessels": [
+                {
+                    "name": v.name,
+                    "parent": v.parent,
+                    "points_mm": np.round(v.points_mm, 4).tolist(),
+                    "radii_mm": np.round(v.radii_mm, 4).tolist(),
+                }
+                for v in self.vessels.values()
+            ],
+        }
+
+    def save_json(self, path: str | Path) -> None:
+        """Write atomically: a crash never leaves a half-written patient file."""
+        from envs.io_utils import atomic_write_text
+
+        atomic_write_text(Path(path), json.dumps(self.to_dict(), indent=1) + "\n")
+
+    @classmethod
+    def from_dict(cls, data: Mapping, source: str = "<dict>") -> Vasculature:
+        if not isinstance(data, Mapping):
+            raise VasculatureError(f"{source}: expected a JSON object at the top level")
+        if data.get("format") != FORMAT_NAME:
+            raise VasculatureError(f"{source}: 'format' is {data.get('format')!r}, expected {FORMAT_NAME!r}")
+        if data.get("version") != FORMAT_VERSION:
+            raise VasculatureError(
+                f"{source}: version {data.get('version')!r} is not supported (this reader knows {FORMAT_VERSION})"
+            )
+        raw_vessels = data.get("vessels")
+        if not isinstance(raw_vessels, list) or not raw_vessels:
+            raise VasculatureError(f"{source}: 'vessels' must be a non-empty list")
+        vessels: dict[str, Vessel] = {}
+        for i, raw in enumerate(raw_vessels):
+            for key in ("name", "points_mm", "radii_mm"):
+                if key not in raw:
+                    raise VasculatureError(f"{source}: vessels[{i}] has no {key!r}")
+            name = raw["name"]
+            if name in vessels:
+                raise VasculatureError(f"{source}: vessel {name!r} appears twice")
+            try:
+                points = np.asarray(raw["points_mm"], dtype=np.float64)
+                radii = np.asarray(raw["radii_mm"], dtype=np.float64)
+            except (TypeError, ValueError) as err:
+                raise VasculatureError(f"{source}: vessel {name!r} has non-numeric points or radii") from err
+            vessels[name] = Vessel(name, points, radii, raw.get("parent"))
+        return cls(
+            name=str(data.get("name", Path(source).stem)),
+            vessels=vessels,
+            arch_type=data.get("arch_type"),
+            branching=data.get("branching"),
+            metadata=dict(data.get("metadata") or {}),
+            source=source,
+        )
+
+    @classmethod
+    def load_json(cls, path: str | Path) -> Vasculature:
+        path = Path(path)
+        try:
+            data = json.loads(path.read_text())
+        except json.JSONDecodeError as err:
+            raise VasculatureError(f"{path}: not valid JSON ({err})") from err
+        return cls.from_dict(data, source=str(path))
+
+    def scaled(self, width: float, height: float) -> Vasculature:
+        """A copy scaled like the paper's augmentation: x, y and radii by `width`, z by `height`.
+
+        The simulator applies the same scaling inside its kernels without copying; this is the
+        reference it is checked against.
+        """
+        factors = np.array([width, width, height])
+        vessels = {
+            n: Vessel(n, v.points_mm * factors, v.radii_mm * width, v.parent) for n, v in self.vessels.items()
+        }
+        return Vasculature(self.name, vessels, self.arch_type, self.branching, dict(self.metadata), self.source)
+
+
+def polyline_length(points: Iterable) -> float:
+    pts = np.asarray(points, dtype=np.float64)
+    return float(np.linalg.norm(np.diff(pts, axis=0), axis=1).sum())
+
+
+def angle_between_deg(u: np.ndarray, v: np.ndarray) -> float:
+    cos = float(np.dot(u, v) / (np.linalg.norm(u) * np.linalg.norm(v)))
+    return math.degrees(math.acos(max(-1.0, min(1.0, cos))))

@@ -1,0 +1,1 @@
+"""Warp kernels: the numerical core (rods, contact, signed distances). Imports no torch/torchrl/hydra."""
