@@ -1,0 +1,388 @@
+"""Batched centerline queries: snap points to a vessel tree and measure path lengths along it.
+
+The reward (change of path length to the target per step) and the path-ratio metric need, for
+every environment at every step, the distance from the device tip to the target *along the
+vessel centerlines* (stEVE's pathfinder, Karstensen et al. 2022/2024; the paper's Eq. 1). This
+module computes it for thousands of environments in one launch, for several patients at once
+and under the paper's width/height augmentation, without copying or rebuilding any geometry.
+
+Formulation (the numpy reference is `envs.anatomy.pathfinder.Pathfinder`):
+
+- Centerlines are polylines with a radius per point; segment k joins points k and k+1 of one
+  vessel. A query point q is *snapped* to the segment with the smallest "round-cone score"
+  |q - c| - r(t), c being the nearest point on the segment axis and r(t) the radius interpolated
+  there. The most negative score belongs to the lumen the point is deepest inside, so a point
+  near a bifurcation snaps to the vessel it is in, not to a neighbour whose axis is closer.
+  The snap gives (vessel, arc position in mm).
+- Vessels form a tree: vessel v starts (after a short "junction gap", normally 0) at point
+  `attach_index[v]` of its parent. The path between (a, s_a) and (b, s_b) climbs from both ends
+  to their lowest common ancestor L and joins the two entry positions on L:
+  length = climb_a + climb_b + |x_a - x_b|.
+- Anisotropic scaling (x, y and radii by `width`, z by `height`, as in `Vasculature.scaled`) is
+  applied on the fly per query, so arc lengths are exact for any scale; nothing is precomputed
+  per scale.
+
+Layout (struct of arrays, all patients concatenated): segments are grouped by vessel and
+vessels by patient; `patient_segment_offset[p]..[p+1]` are patient p's segments, and vessel
+indices are global. One thread handles one query; the brute-force loop over a patient's
+segments (a few thousand) is cheap next to the rod solver and needs no acceleration structure.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import warp as wp
+
+_BIG = wp.constant(1.0e30)
+
+
+@wp.func
+def _scale_point(p: wp.vec3, scale: wp.vec2):
+    """Apply the (width, height) augmentation: x and y by width, z by height."""
+    return wp.vec3(p[0] * scale[0], p[1] * scale[0], p[2] * scale[1])
+
+
+@wp.func
+def _scaled_length(v: wp.vec3, scale: wp.vec2):
+    return wp.length(_scale_point(v, scale))
+
+
+@wp.func
+def _arc_to_point(
+    seg_start: wp.array(dtype=wp.vec3),
+    seg_end: wp.array(dtype=wp.vec3),
+    first_segment: int,
+    point_index: int,
+    scale: wp.vec2,
+):
+    """Scaled arc length from a vessel's first point to its point `point_index`."""
+    total = float(0.0)
+    for k in range(first_segment, first_segment + point_index):
+        total += _scaled_length(seg_end[k] - seg_start[k], scale)
+    return total
+
+
+@wp.func
+def _project(
+    q: wp.vec3,
+    scale: wp.vec2,
+    first: int,
+    last: int,
+    seg_start: wp.array(dtype=wp.vec3),
+    seg_end: wp.array(dtype=wp.vec3),
+    seg_radius_start: wp.array(dtype=float),
+    seg_radius_end: wp.array(dtype=float),
+    seg_vessel: wp.array(dtype=wp.int32),
+    seg_index_in_vessel: wp.array(dtype=wp.int32),
+):
+    """Snap q to the segment of [first, last) with the most negative round-cone score."""
+    best_score = float(_BIG)
+    best_vessel = int(-1)
+    best_arc = float(0.0)
+    running_arc = float(0.0)
+    for k in range(first, last):
+        if seg_index_in_vessel[k] == 0:
+            running_arc = float(0.0)
+        a = _scale_point(seg_start[k], scale)
+        ab = _scale_point(seg_end[k], scale) - a
+        length_sq = wp.dot(ab, ab)
+        t = wp.clamp(wp.dot(q - a, ab) / length_sq, 0.0, 1.0)
+        radius = (seg_radius_start[k] + t * (seg_radius_end[k] - seg_radius_start[k])) * scale[0]
+        score = wp.length(q - (a + t * ab)) - radius
+        seg_length = wp.sqrt(length_sq)
+        if score < best_score:
+            best_score = score
+            best_vessel = int(seg_vessel[k])
+            best_arc = running_arc + t * seg_length
+        running_arc += seg_length
+    return best_vessel, best_arc
+
+
+@wp.func
+def _tree_path_length(
+    vessel_a: int,
+    arc_a: float,
+    vessel_b: int,
+    arc_b: float,
+    scale: wp.vec2,
+    seg_start: wp.array(dtype=wp.vec3),
+    seg_end: wp.array(dtype=wp.vec3),
+    vessel_parent: wp.array(dtype=wp.int32),
+    vessel_depth: wp.array(dtype=wp.int32),
+    vessel_first_segment: wp.array(dtype=wp.int32),
+    vessel_attach_index: wp.array(dtype=wp.int32),
+    vessel_junction_gap: wp.array(dtype=wp.vec3),
+):
+    """Path length along the tree between (vessel_a, arc_a) and (vessel_b, arc_b), scaled."""
+    ua = vessel_a
+    xa = arc_a
+    climb_a = float(0.0)
+    ub = vessel_b
+    xb = arc_b
+    climb_b = float(0.0)
+    while vessel_depth[ua] > vessel_depth[ub]:
+        parent = int(vessel_parent[ua])
+        climb_a += xa + _scaled_length(vessel_junction_gap[ua], scale)
+        xa = _arc_to_point(seg_start, seg_end, vessel_first_segment[parent], vessel_attach_index[ua], scale)
+        ua = parent
+    while vessel_depth[ub] > vessel_depth[ua]:
+        parent = int(vessel_parent[ub])
+        climb_b += xb + _scaled_length(vessel_junction_gap[ub], scale)
+        xb = _arc_to_point(seg_start, seg_end, vessel_first_segment[parent], vessel_attach_index[ub], scale)
+        ub = parent
+    while ua != ub:
+        parent_a = int(vessel_parent[ua])
+        climb_a += xa + _scaled_length(vessel_junction_gap[ua], scale)
+        xa = _arc_to_point(seg_start, seg_end, vessel_first_segment[parent_a], vessel_attach_index[ua], scale)
+        ua = parent_a
+        parent_b = int(vessel_parent[ub])
+        climb_b += xb + _scaled_length(vessel_junction_gap[ub], scale)
+        xb = _arc_to_point(seg_start, seg_end, vessel_first_segment[parent_b], vessel_attach_index[ub], scale)
+        ub = parent_b
+    return climb_a + climb_b + wp.abs(xa - xb)
+
+
+@wp.kernel
+def project_points_kernel(
+    points: wp.array(dtype=wp.vec3),
+    patient: wp.array(dtype=wp.int32),
+    scale: wp.array(dtype=wp.vec2),
+    patient_segment_offset: wp.array(dtype=wp.int32),
+    seg_start: wp.array(dtype=wp.vec3),
+    seg_end: wp.array(dtype=wp.vec3),
+    seg_radius_start: wp.array(dtype=float),
+    seg_radius_end: wp.array(dtype=float),
+    seg_vessel: wp.array(dtype=wp.int32),
+    seg_index_in_vessel: wp.array(dtype=wp.int32),
+    vessel_out: wp.array(dtype=wp.int32),
+    arc_out: wp.array(dtype=float),
+):
+    i = wp.tid()
+    p = patient[i]
+    vessel, arc = _project(
+        points[i],
+        scale[i],
+        patient_segment_offset[p],
+        patient_segment_offset[p + 1],
+        seg_start,
+        seg_end,
+        seg_radius_start,
+        seg_radius_end,
+        seg_vessel,
+        seg_index_in_vessel,
+    )
+    vessel_out[i] = vessel
+    arc_out[i] = arc
+
+
+@wp.kernel
+def path_length_between_kernel(
+    vessel_a: wp.array(dtype=wp.int32),
+    arc_a: wp.array(dtype=float),
+    vessel_b: wp.array(dtype=wp.int32),
+    arc_b: wp.array(dtype=float),
+    scale: wp.array(dtype=wp.vec2),
+    seg_start: wp.array(dtype=wp.vec3),
+    seg_end: wp.array(dtype=wp.vec3),
+    vessel_parent: wp.array(dtype=wp.int32),
+    vessel_depth: wp.array(dtype=wp.int32),
+    vessel_first_segment: wp.array(dtype=wp.int32),
+    vessel_attach_index: wp.array(dtype=wp.int32),
+    vessel_junction_gap: wp.array(dtype=wp.vec3),
+    length_out: wp.array(dtype=float),
+):
+    i = wp.tid()
+    length_out[i] = _tree_path_length(
+        int(vessel_a[i]),
+        arc_a[i],
+        int(vessel_b[i]),
+        arc_b[i],
+        scale[i],
+        seg_start,
+        seg_end,
+        vessel_parent,
+        vessel_depth,
+        vessel_first_segment,
+        vessel_attach_index,
+        vessel_junction_gap,
+    )
+
+
+@wp.kernel
+def path_length_to_target_kernel(
+    points: wp.array(dtype=wp.vec3),
+    patient: wp.array(dtype=wp.int32),
+    scale: wp.array(dtype=wp.vec2),
+    target_vessel: wp.array(dtype=wp.int32),
+    target_arc: wp.array(dtype=float),
+    patient_segment_offset: wp.array(dtype=wp.int32),
+    seg_start: wp.array(dtype=wp.vec3),
+    seg_end: wp.array(dtype=wp.vec3),
+    seg_radius_start: wp.array(dtype=float),
+    seg_radius_end: wp.array(dtype=float),
+    seg_vessel: wp.array(dtype=wp.int32),
+    seg_index_in_vessel: wp.array(dtype=wp.int32),
+    vessel_parent: wp.array(dtype=wp.int32),
+    vessel_depth: wp.array(dtype=wp.int32),
+    vessel_first_segment: wp.array(dtype=wp.int32),
+    vessel_attach_index: wp.array(dtype=wp.int32),
+    vessel_junction_gap: wp.array(dtype=wp.vec3),
+    vessel_out: wp.array(dtype=wp.int32),
+    arc_out: wp.array(dtype=float),
+    length_out: wp.array(dtype=float),
+):
+    i = wp.tid()
+    p = patient[i]
+    s = scale[i]
+    vessel, arc = _project(
+        points[i],
+        s,
+        patient_segment_offset[p],
+        patient_segment_offset[p + 1],
+        seg_start,
+        seg_end,
+        seg_radius_start,
+        seg_radius_end,
+        seg_vessel,
+        seg_index_in_vessel,
+    )
+    vessel_out[i] = vessel
+    arc_out[i] = arc
+    length_out[i] = _tree_path_length(
+        vessel,
+        arc,
+        int(target_vessel[i]),
+        target_arc[i],
+        s,
+        seg_start,
+        seg_end,
+        vessel_parent,
+        vessel_depth,
+        vessel_first_segment,
+        vessel_attach_index,
+        vessel_junction_gap,
+    )
+
+
+class CenterlineGraph:
+    """Centerline segments and vessel-tree links of one or more patients, resident on a Warp device.
+
+    Built once from flat numpy arrays (see `envs.anatomy.pathfinder.pack_centerlines`, which
+    validates them); queries take and fill Warp arrays so callers can hand over torch tensors
+    zero-copy with `wp.from_torch`. Per-query inputs: `points` (N,) vec3 mm in the scaled
+    patient frame, `patient` (N,) int32, `scale` (N,) vec2 = (width, height).
+
+    Segment arrays (S,): `seg_start`, `seg_end` (S, 3) mm, `seg_radius_start`, `seg_radius_end`
+    mm, `seg_vessel` (global vessel index), `seg_index_in_vessel` (0 for a vessel's first
+    segment). Vessel arrays (V,): `vessel_parent` (-1 for a root), `vessel_depth` (0 for a
+    root), `vessel_first_segment`, `vessel_attach_index` (index of the parent point the vessel
+    starts at), `vessel_junction_gap` (V, 3) mm (first point minus that parent point).
+    `patient_segment_offset` (P+1,) delimits each patient's segments.
+    """
+
+    def __init__(
+        self,
+        *,
+        seg_start: np.ndarray,
+        seg_end: np.ndarray,
+        seg_radius_start: np.ndarray,
+        seg_radius_end: np.ndarray,
+        seg_vessel: np.ndarray,
+        seg_index_in_vessel: np.ndarray,
+        patient_segment_offset: np.ndarray,
+        vessel_parent: np.ndarray,
+        vessel_depth: np.ndarray,
+        vessel_first_segment: np.ndarray,
+        vessel_attach_index: np.ndarray,
+        vessel_junction_gap: np.ndarray,
+        device: str | None = None,
+    ) -> None:
+        self.device = wp.get_device(device)
+        self.num_patients = int(len(patient_segment_offset) - 1)
+        self.num_vessels = int(len(vessel_parent))
+        self.num_segments = int(len(seg_vessel))
+
+        def put(values, dtype):
+            return wp.array(np.ascontiguousarray(values), dtype=dtype, device=self.device)
+
+        self.seg_start = put(np.asarray(seg_start, np.float32), wp.vec3)
+        self.seg_end = put(np.asarray(seg_end, np.float32), wp.vec3)
+        self.seg_radius_start = put(np.asarray(seg_radius_start, np.float32), wp.float32)
+        self.seg_radius_end = put(np.asarray(seg_radius_end, np.float32), wp.float32)
+        self.seg_vessel = put(np.asarray(seg_vessel, np.int32), wp.int32)
+        self.seg_index_in_vessel = put(np.asarray(seg_index_in_vessel, np.int32), wp.int32)
+        self.patient_segment_offset = put(np.asarray(patient_segment_offset, np.int32), wp.int32)
+        self.vessel_parent = put(np.asarray(vessel_parent, np.int32), wp.int32)
+        self.vessel_depth = put(np.asarray(vessel_depth, np.int32), wp.int32)
+        self.vessel_first_segment = put(np.asarray(vessel_first_segment, np.int32), wp.int32)
+        self.vessel_attach_index = put(np.asarray(vessel_attach_index, np.int32), wp.int32)
+        self.vessel_junction_gap = put(np.asarray(vessel_junction_gap, np.float32), wp.vec3)
+
+    def _segment_inputs(self) -> list:
+        return [
+            self.patient_segment_offset,
+            self.seg_start,
+            self.seg_end,
+            self.seg_radius_start,
+            self.seg_radius_end,
+            self.seg_vessel,
+            self.seg_index_in_vessel,
+        ]
+
+    def _tree_inputs(self) -> list:
+        return [
+            self.vessel_parent,
+            self.vessel_depth,
+            self.vessel_first_segment,
+            self.vessel_attach_index,
+            self.vessel_junction_gap,
+        ]
+
+    def project(self, points, patient, scale, vessel_out, arc_out) -> None:
+        """Snap each point to (global vessel index, scaled arc mm along that vessel)."""
+        wp.launch(
+            project_points_kernel,
+            dim=points.shape[0],
+            inputs=[points, patient, scale, *self._segment_inputs()],
+            outputs=[vessel_out, arc_out],
+            device=self.device,
+        )
+
+    def path_length_between(self, vessel_a, arc_a, vessel_b, arc_b, scale, length_out) -> None:
+        """Path length (mm) between already snapped positions (vessel indices are global)."""
+        wp.launch(
+            path_length_between_kernel,
+            dim=vessel_a.shape[0],
+            inputs=[
+                vessel_a,
+                arc_a,
+                vessel_b,
+                arc_b,
+                scale,
+                self.seg_start,
+                self.seg_end,
+                *self._tree_inputs(),
+            ],
+            outputs=[length_out],
+            device=self.device,
+        )
+
+    def path_length_to_target(
+        self, points, patient, scale, target_vessel, target_arc, vessel_out, arc_out, length_out
+    ) -> None:
+        """Snap each point and measure its path length to its (already snapped) target, in one launch."""
+        wp.launch(
+            path_length_to_target_kernel,
+            dim=points.shape[0],
+            inputs=[
+                points,
+                patient,
+                scale,
+                target_vessel,
+                target_arc,
+                *self._segment_inputs(),
+                *self._tree_inputs(),
+            ],
+            outputs=[vessel_out, arc_out, length_out],
+            device=self.device,
+        )

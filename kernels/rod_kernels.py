@@ -1,0 +1,778 @@
+"""Warp kernels of the coaxial rod solver (see `kernels/rod_solver.py` for the method and its sources).
+
+Layout. Both devices share one flat node index: catheter nodes [0, n_cath), guidewire nodes
+[n_cath, n_cath + n_wire), each numbered from its proximal end to its distal tip. Per-environment
+arrays are (E, nodes) or (E, chain) so that consecutive threads touch consecutive memory.
+
+The *chain* of an environment is the sequence of nodes the mechanics solves for, proximal to
+distal: the two outermost sheath nodes of the catheter (clamped on the insertion axis), the
+catheter's inserted nodes, then the guidewire nodes that lie beyond the catheter tip. Guidewire
+nodes inside the catheter are slaved to the catheter centreline and carry no degrees of freedom.
+When the catheter is not inserted, the chain starts with the guidewire's own sheath nodes.
+
+Sequential per-environment work (frames, the twist solve, the banded Cholesky) runs one thread per
+environment; per-node work (placement, gathering, contact) runs over (environment, node).
+Mechanics run in float64; the solve is a stiff direct factorisation, and float32 positions would
+put ~1e-5 mm of round-off into springs of ~5e4 kg/s^2 stiffness.
+"""
+
+import warp as wp
+
+BAND = 8  # scalar half-bandwidth of the 3-DOF-per-node system: bending couples node i with i +/- 2
+F0 = wp.constant(wp.float64(0.0))
+F1 = wp.constant(wp.float64(1.0))
+
+
+# ----------------------------------------------------------------------------------------- helpers
+@wp.func
+def upper_bound(values: wp.array(dtype=wp.float64), lo: int, hi: int, x: wp.float64):
+    """First index in [lo, hi) whose value exceeds x (hi if none); values ascending."""
+    a = lo
+    b = hi
+    while a < b:
+        mid = (a + b) // 2
+        if values[mid] > x:
+            b = mid
+        else:
+            a = mid + 1
+    return a
+
+
+@wp.func
+def upper_bound_row(values: wp.array2d(dtype=wp.float64), row: int, lo: int, hi: int, x: wp.float64):
+    """`upper_bound` over one row of a 2D array."""
+    a = lo
+    b = hi
+    while a < b:
+        mid = (a + b) // 2
+        if values[row, mid] > x:
+            b = mid
+        else:
+            a = mid + 1
+    return a
+
+
+@wp.func
+def device_range(dev: int, n_cath: int, n_wire: int):
+    if dev == 0:
+        return 0, n_cath
+    return n_cath, n_cath + n_wire
+
+
+@wp.func
+def outside_length(lengths: wp.array(dtype=wp.float64), inserted: wp.array2d(dtype=wp.float64), e: int, dev: int):
+    return lengths[dev] - inserted[e, dev]
+
+
+@wp.func
+def axis_point(ins_point: wp.vec3d, ins_dir: wp.vec3d, depth: wp.float64):
+    return ins_point + ins_dir * depth
+
+
+@wp.func
+def transport(u: wp.vec3d, t1: wp.vec3d, t2: wp.vec3d):
+    """Parallel transport of u (perpendicular to t1) from tangent t1 to t2 (minimal rotation)."""
+    c = wp.dot(t1, t2)
+    if c < wp.float64(-0.999999):
+        return u
+    v = u - (t1 + t2) * (wp.dot(u, t2) / (F1 + c))
+    v = v - t2 * wp.dot(v, t2)
+    ln = wp.length(v)
+    if ln > wp.float64(1e-12):
+        return v / ln
+    return u
+
+
+@wp.func
+def catheter_point_at_depth(
+    x: wp.array2d(dtype=wp.vec3d),
+    node_s: wp.array(dtype=wp.float64),
+    e: int,
+    n_cath: int,
+    outside_c: wp.float64,
+    depth: wp.float64,
+    ins_point: wp.vec3d,
+    ins_dir: wp.vec3d,
+):
+    """Point of the catheter centreline at `depth` along the insertion path (extrapolated at the tip)."""
+    if depth <= F0:
+        return axis_point(ins_point, ins_dir, depth)
+    s = depth + outside_c
+    j = upper_bound(node_s, 0, n_cath, s) - 1
+    j = wp.clamp(j, 0, n_cath - 2)
+    s0 = node_s[j]
+    s1 = node_s[j + 1]
+    d0 = s0 - outside_c
+    d1 = s1 - outside_c
+    p0 = x[e, j]
+    p1 = x[e, j + 1]
+    if d0 <= F0:
+        p0 = axis_point(ins_point, ins_dir, d0)
+    if d1 <= F0:
+        p1 = axis_point(ins_point, ins_dir, d1)
+    a = (s - s0) / (s1 - s0)
+    return p0 + (p1 - p0) * a
+
+
+@wp.func
+def interp_node_value(
+    values: wp.array2d(dtype=wp.float64), node_s: wp.array(dtype=wp.float64), e: int, lo: int, hi: int, s: wp.float64
+):
+    j = wp.clamp(upper_bound(node_s, lo, hi, s) - 1, lo, hi - 2)
+    a = wp.clamp((s - node_s[j]) / (node_s[j + 1] - node_s[j]), F0, F1)
+    return values[e, j] * (F1 - a) + values[e, j + 1] * a
+
+
+@wp.func
+def interp_model_value(values: wp.array(dtype=wp.float64), node_s: wp.array(dtype=wp.float64), lo: int, hi: int, s: wp.float64):
+    j = wp.clamp(upper_bound(node_s, lo, hi, s) - 1, lo, hi - 2)
+    a = wp.clamp((s - node_s[j]) / (node_s[j + 1] - node_s[j]), F0, F1)
+    return values[j] * (F1 - a) + values[j + 1] * a
+
+
+@wp.func
+def chain_node(p: int, c_start: int, c_count: int, w_start: int, n_cath: int):
+    if p < c_count:
+        return c_start + p
+    return n_cath + w_start + (p - c_count)
+
+
+@wp.func
+def dual_length(ch_len: wp.array2d(dtype=wp.float64), e: int, p: int, first_free: int):
+    """Length of rod that bends at chain node p; at the sheath exit only the half outside the sheath."""
+    if p == first_free - 1:
+        return wp.float64(0.5) * ch_len[e, p]
+    return wp.float64(0.5) * (ch_len[e, p - 1] + ch_len[e, p])
+
+
+# ----------------------------------------------------------------------------------------- kernels
+@wp.kernel
+def advance_inserted(
+    lengths: wp.array(dtype=wp.float64),
+    max_inserted: wp.array(dtype=wp.float64),
+    trans_vel: wp.array2d(dtype=wp.float64),
+    rot_vel: wp.array2d(dtype=wp.float64),
+    dt: wp.float64,
+    fault: wp.array(dtype=wp.int32),
+    inserted: wp.array2d(dtype=wp.float64),
+    base_roll: wp.array2d(dtype=wp.float64),
+    feed_vel: wp.array2d(dtype=wp.float64),
+):
+    """Move both proximal ends; keep each device in its sheath range and the wire's hub behind the catheter's."""
+    e = wp.tid()
+    if fault[e] != 0:
+        feed_vel[e, 0] = F0
+        feed_vel[e, 1] = F0
+        return
+    excess = lengths[1] - lengths[0]  # how far the wire may lead the catheter before its hub enters it
+    lc_old = inserted[e, 0]
+    lw_old = inserted[e, 1]
+    lc = wp.clamp(lc_old + trans_vel[e, 0] * dt, F0, max_inserted[0])
+    lw_max = max_inserted[1]
+    if lc > F0:
+        # The catheter may not be pulled back off the wire's hub (only ever tightens a violated bound).
+        if lc < lw_old - excess and lc < lc_old:
+            lc = wp.min(lc_old, lw_old - excess)
+        lw_max = wp.min(lw_max, wp.max(lc + excess, wp.min(lw_old, lw_max)))
+    lw = wp.clamp(lw_old + trans_vel[e, 1] * dt, F0, lw_max)
+    inserted[e, 0] = lc
+    inserted[e, 1] = lw
+    feed_vel[e, 0] = (lc - lc_old) / dt
+    feed_vel[e, 1] = (lw - lw_old) / dt
+    base_roll[e, 0] = base_roll[e, 0] + rot_vel[e, 0] * dt
+    base_roll[e, 1] = base_roll[e, 1] + rot_vel[e, 1] * dt
+
+
+@wp.kernel
+def plan_chain(
+    node_s: wp.array(dtype=wp.float64),
+    lengths: wp.array(dtype=wp.float64),
+    n_cath: int,
+    n_wire: int,
+    junction_fraction: wp.float64,
+    inserted: wp.array2d(dtype=wp.float64),
+    chain_info: wp.array2d(dtype=wp.int32),
+):
+    """Which nodes form the chain: [count, c_start, c_count, w_start, w_count, first_free_chain, w_first_slaved_free]."""
+    e = wp.tid()
+    lc = inserted[e, 0]
+    oc = lengths[0] - lc
+    ow = lengths[1] - inserted[e, 1]
+    c_start = 0
+    c_count = 0
+    first_free = 0
+    if lc > F0:
+        c_first_free = upper_bound(node_s, 0, n_cath, oc)  # first node with depth > 0
+        c_start = wp.max(0, c_first_free - 2)
+        c_count = n_cath - c_start
+        first_free = c_first_free - c_start
+    # Guidewire nodes beyond the catheter tip (or beyond the insertion point without a catheter).
+    lo = n_cath
+    hi = n_cath + n_wire
+    w_first = hi
+    j = hi - 1
+    searching = int(1)
+    while j >= lo and searching == 1:
+        depth = node_s[j] - ow
+        gap = depth
+        if c_count > 0:
+            gap = depth - lc
+        h = node_s[wp.min(j + 1, hi - 1)] - node_s[j]
+        if j == hi - 1:
+            h = node_s[j] - node_s[j - 1]
+        limit = F0
+        if c_count > 0:
+            limit = junction_fraction * h
+        if gap > limit:
+            w_first = j
+            j = j - 1
+        else:
+            searching = 0
+    w_start = w_first - lo
+    w_count = hi - w_first
+    if c_count == 0:
+        w_start = wp.max(0, w_first - lo - 2)
+        w_count = n_wire - w_start
+        first_free = (w_first - lo) - w_start
+    chain_info[e, 0] = c_count + w_count
+    chain_info[e, 1] = c_start
+    chain_info[e, 2] = c_count
+    chain_info[e, 3] = w_start
+    chain_info[e, 4] = w_count
+    chain_info[e, 5] = first_free
+    chain_info[e, 6] = w_first - lo
+
+
+@wp.kernel
+def place_kinematic_nodes(
+    node_s: wp.array(dtype=wp.float64),
+    lengths: wp.array(dtype=wp.float64),
+    n_cath: int,
+    inserted: wp.array2d(dtype=wp.float64),
+    base_roll: wp.array2d(dtype=wp.float64),
+    feed_vel: wp.array2d(dtype=wp.float64),
+    chain_info: wp.array2d(dtype=wp.int32),
+    ins_point: wp.array(dtype=wp.vec3d),
+    ins_dir: wp.array(dtype=wp.vec3d),
+    x: wp.array2d(dtype=wp.vec3d),
+    v: wp.array2d(dtype=wp.vec3d),
+    phi: wp.array2d(dtype=wp.float64),
+    force: wp.array2d(dtype=wp.float32),
+):
+    """Nodes in the sheath follow the insertion axis; guidewire nodes inside the catheter follow its centreline."""
+    e, g = wp.tid()
+    dev = int(0)
+    if g >= n_cath:
+        dev = 1
+    outside = lengths[dev] - inserted[e, dev]
+    depth = node_s[g] - outside
+    if depth <= F0:
+        x[e, g] = axis_point(ins_point[e], ins_dir[e], depth)
+        v[e, g] = ins_dir[e] * feed_vel[e, dev]
+        phi[e, g] = base_roll[e, dev]
+        force[e, g] = wp.float32(0.0)
+        return
+    if dev == 1 and chain_info[e, 2] > 0 and (g - n_cath) < chain_info[e, 6]:
+        oc = lengths[0] - inserted[e, 0]
+        x[e, g] = catheter_point_at_depth(x, node_s, e, n_cath, oc, depth, ins_point[e], ins_dir[e])
+        # Velocity of the catheter material at that depth (the wire's own sliding is along the axis).
+        s = depth + oc
+        j = wp.clamp(upper_bound(node_s, 0, n_cath, s) - 1, 0, n_cath - 2)
+        a = wp.clamp((s - node_s[j]) / (node_s[j + 1] - node_s[j]), F0, F1)
+        v[e, g] = v[e, j] * (F1 - a) + v[e, j + 1] * a
+        force[e, g] = wp.float32(0.0)
+
+
+@wp.kernel
+def gather_chain(
+    node_s: wp.array(dtype=wp.float64),
+    node_lin_density: wp.array(dtype=wp.float64),
+    node_radius: wp.array(dtype=wp.float32),
+    lengths: wp.array(dtype=wp.float64),
+    n_cath: int,
+    inserted: wp.array2d(dtype=wp.float64),
+    chain_info: wp.array2d(dtype=wp.int32),
+    x: wp.array2d(dtype=wp.vec3d),
+    v: wp.array2d(dtype=wp.vec3d),
+    force: wp.array2d(dtype=wp.float32),
+    ext_force: wp.array2d(dtype=wp.vec3d),
+    ch_x: wp.array2d(dtype=wp.vec3d),
+    ch_x0: wp.array2d(dtype=wp.vec3d),
+    ch_v0: wp.array2d(dtype=wp.vec3d),
+    ch_depth: wp.array2d(dtype=wp.float64),
+    ch_len: wp.array2d(dtype=wp.float64),
+    ch_mass: wp.array2d(dtype=wp.float64),
+    ch_radius: wp.array2d(dtype=wp.float64),
+    ch_free: wp.array2d(dtype=wp.int32),
+    ch_force0: wp.array2d(dtype=wp.float64),
+    ch_fext: wp.array2d(dtype=wp.vec3d),
+):
+    e, p = wp.tid()
+    n = chain_info[e, 0]
+    if p >= n:
+        return
+    c_start = chain_info[e, 1]
+    c_count = chain_info[e, 2]
+    w_start = chain_info[e, 3]
+    g = chain_node(p, c_start, c_count, w_start, n_cath)
+    oc = lengths[0] - inserted[e, 0]
+    ow = lengths[1] - inserted[e, 1]
+    depth = node_s[g] - oc
+    if g >= n_cath:
+        depth = node_s[g] - ow
+    ch_x[e, p] = x[e, g]
+    ch_x0[e, p] = x[e, g]
+    ch_v0[e, p] = v[e, g]
+    ch_depth[e, p] = depth
+    ch_force0[e, p] = wp.float64(force[e, g])
+    ch_fext[e, p] = ext_force[e, g]
+    free = int(1)
+    if p < chain_info[e, 5]:
+        free = 0
+    ch_free[e, p] = free
+    # Rest length to the next chain node: material spacing inside a device, depth gap at the junction.
+    if p < n - 1:
+        g1 = chain_node(p + 1, c_start, c_count, w_start, n_cath)
+        if (g < n_cath) == (g1 < n_cath):
+            ch_len[e, p] = node_s[g1] - node_s[g]
+        else:
+            ch_len[e, p] = (node_s[g1] - ow) - depth
+    # Lumped mass over the node's dual cell, from every device covering it.
+    lo = depth
+    hi = depth
+    if p > 0:
+        gm = chain_node(p - 1, c_start, c_count, w_start, n_cath)
+        dm = node_s[gm] - oc
+        if gm >= n_cath:
+            dm = node_s[gm] - ow
+        lo = wp.float64(0.5) * (dm + depth)
+    if p < n - 1:
+        g1 = chain_node(p + 1, c_start, c_count, w_start, n_cath)
+        d1 = node_s[g1] - oc
+        if g1 >= n_cath:
+            d1 = node_s[g1] - ow
+        hi = wp.float64(0.5) * (d1 + depth)
+    density = node_lin_density[g]
+    if g < n_cath and depth <= inserted[e, 1]:
+        density = density + node_lin_density[n_cath]
+    ch_mass[e, p] = density * (hi - lo)
+    ch_radius[e, p] = wp.float64(node_radius[g])
+
+
+@wp.func
+def coverage(
+    e: int,
+    p: int,
+    g: int,
+    n_cath: int,
+    n_wire: int,
+    c_count: int,
+    depth: wp.float64,
+    node_s: wp.array(dtype=wp.float64),
+    node_EI: wp.array(dtype=wp.float64),
+    node_kappa: wp.array(dtype=wp.float64),
+    lengths: wp.array(dtype=wp.float64),
+    inserted: wp.array2d(dtype=wp.float64),
+    phi: wp.array2d(dtype=wp.float64),
+):
+    """Bending stiffness, rest curvature and roll of each device at chain node p.
+
+    Returns (B_cath, kappa_cath, psi_cath, B_wire, kappa_wire, psi_wire, wire_node) where a device
+    that has no bending at this node gets B = 0, and wire_node is the guidewire node that takes
+    the twist coupling (-1 if none).
+    """
+    bc = F0
+    kc = F0
+    pc = F0
+    bw = F0
+    kw = F0
+    pw = F0
+    wnode = int(-1)
+    if g < n_cath:
+        if g > 0 and g < n_cath - 1:
+            bc = node_EI[g]
+            kc = node_kappa[g]
+            pc = phi[e, g]
+        if depth <= inserted[e, 1]:
+            ow = lengths[1] - inserted[e, 1]
+            sw = depth + ow
+            lo = n_cath
+            hi = n_cath + n_wire
+            jw = wp.clamp(upper_bound(node_s, lo, hi, sw) - 1, lo, hi - 2)
+            a = wp.clamp((sw - node_s[jw]) / (node_s[jw + 1] - node_s[jw]), F0, F1)
+            if sw < node_s[hi - 1]:
+                bw = node_EI[jw] * (F1 - a) + node_EI[jw + 1] * a
+                kw = node_kappa[jw] * (F1 - a) + node_kappa[jw + 1] * a
+                pw = phi[e, jw] * (F1 - a) + phi[e, jw + 1] * a
+                wnode = jw
+                if a > wp.float64(0.5):
+                    wnode = jw + 1
+    else:
+        if g < n_cath + n_wire - 1:
+            bw = node_EI[g]
+            kw = node_kappa[g]
+            pw = phi[e, g]
+            wnode = g
+    return bc, kc, pc, bw, kw, pw, wnode
+
+
+@wp.kernel
+def frames_and_twist(
+    node_s: wp.array(dtype=wp.float64),
+    node_EI: wp.array(dtype=wp.float64),
+    node_kappa: wp.array(dtype=wp.float64),
+    edge_GJ: wp.array(dtype=wp.float64),
+    lengths: wp.array(dtype=wp.float64),
+    n_cath: int,
+    n_wire: int,
+    inserted: wp.array2d(dtype=wp.float64),
+    chain_info: wp.array2d(dtype=wp.int32),
+    ref_normal: wp.array(dtype=wp.vec3d),
+    fault: wp.array(dtype=wp.int32),
+    ch_x: wp.array2d(dtype=wp.vec3d),
+    ch_depth: wp.array2d(dtype=wp.float64),
+    ch_len: wp.array2d(dtype=wp.float64),
+    phi: wp.array2d(dtype=wp.float64),
+    tw_grad: wp.array2d(dtype=wp.float64),
+    tw_hess: wp.array2d(dtype=wp.float64),
+    tw_c: wp.array2d(dtype=wp.float64),
+    tw_d: wp.array2d(dtype=wp.float64),
+    ch_d1: wp.array2d(dtype=wp.vec3d),
+    ch_B: wp.array2d(dtype=wp.float64),
+    ch_dtbar: wp.array2d(dtype=wp.vec3d),
+):
+    """Bishop frames along the chain, one Newton step of the quasi-static twist, then rest turning vectors."""
+    e = wp.tid()
+    if fault[e] != 0:
+        return
+    n = chain_info[e, 0]
+    c_start = chain_info[e, 1]
+    c_count = chain_info[e, 2]
+    w_start = chain_info[e, 3]
+    n_tot = n_cath + n_wire
+    # Space-parallel (Bishop) frame of every chain edge, transported from the sheath.
+    t_prev = wp.normalize(ch_x[e, 1] - ch_x[e, 0])
+    d1 = ref_normal[e]
+    d1 = wp.normalize(d1 - t_prev * wp.dot(d1, t_prev))
+    ch_d1[e, 0] = d1
+    for p in range(1, n - 1):
+        t = wp.normalize(ch_x[e, p + 1] - ch_x[e, p])
+        d1 = transport(d1, t_prev, t)
+        ch_d1[e, p] = d1
+        t_prev = t
+    for g in range(n_tot):
+        tw_grad[e, g] = F0
+        tw_hess[e, g] = F0
+    # Twist coupling: the rest curvature of a device pulls its roll toward the current bending plane.
+    for p in range(1, n - 1):
+        g = chain_node(p, c_start, c_count, w_start, n_cath)
+        bc, kc, pc, bw, kw, pw, wnode = coverage(
+            e, p, g, n_cath, n_wire, c_count, ch_depth[e, p], node_s, node_EI, node_kappa, lengths, inserted, phi
+        )
+        la = ch_len[e, p - 1]
+        lb = ch_len[e, p]
+        lbar = dual_length(ch_len, e, p, chain_info[e, 5])
+        dt_lin = (ch_x[e, p + 1] - ch_x[e, p]) / lb - (ch_x[e, p] - ch_x[e, p - 1]) / la
+        t_in = wp.normalize(ch_x[e, p] - ch_x[e, p - 1])
+        fd1 = ch_d1[e, p - 1]
+        fd2 = wp.cross(t_in, fd1)
+        a1 = wp.dot(dt_lin, fd1)
+        a2 = wp.dot(dt_lin, fd2)
+        if kc != F0 and bc > F0:
+            c = bc / lbar * wp.sin(kc * lbar)
+            tw_grad[e, g] = tw_grad[e, g] - c * (-a1 * wp.sin(pc) + a2 * wp.cos(pc))
+            tw_hess[e, g] = tw_hess[e, g] + c * (a1 * wp.cos(pc) + a2 * wp.sin(pc))
+        if kw != F0 and bw > F0 and wnode >= 0:
+            c = bw / lbar * wp.sin(kw * lbar)
+            tw_grad[e, wnode] = tw_grad[e, wnode] - c * (-a1 * wp.sin(pw) + a2 * wp.cos(pw))
+            tw_hess[e, wnode] = tw_hess[e, wnode] + c * (a1 * wp.cos(pw) + a2 * wp.sin(pw))
+    # One projected-Newton step of each device's twist chain (tridiagonal, Thomas algorithm).
+    for dev in range(2):
+        lo, hi = device_range(dev, n_cath, n_wire)
+        outside = lengths[dev] - inserted[e, dev]
+        j0 = upper_bound(node_s, lo, hi, outside)  # first node inside the patient
+        if j0 < hi and j0 > lo:
+            for j in range(j0, hi):
+                k_prev = edge_GJ[j - 1] / (node_s[j] - node_s[j - 1])
+                k_next = F0
+                if j < hi - 1:
+                    k_next = edge_GJ[j] / (node_s[j + 1] - node_s[j])
+                grad = k_prev * (phi[e, j] - phi[e, j - 1]) + tw_grad[e, j]
+                if j < hi - 1:
+                    grad = grad - k_next * (phi[e, j + 1] - phi[e, j])
+                diag = k_prev + k_next + wp.max(tw_hess[e, j], F0)
+                sub = -k_prev
+                cp_prev = F0
+                dp_prev = F0
+                if j > j0:
+                    cp_prev = tw_c[e, j - 1]
+                    dp_prev = tw_d[e, j - 1]
+                denom = diag - sub * cp_prev
+                tw_c[e, j] = -k_next / denom
+                tw_d[e, j] = (-grad - sub * dp_prev) / denom
+            step = F0
+            for jj in range(hi - j0):
+                j = hi - 1 - jj
+                step = tw_d[e, j] - tw_c[e, j] * step
+                phi[e, j] = phi[e, j] + step
+    # Combined stiffness and rest turning vector at every interior chain node.
+    for p in range(n):
+        ch_B[e, p] = F0
+        ch_dtbar[e, p] = wp.vec3d(F0, F0, F0)
+    for p in range(1, n - 1):
+        g = chain_node(p, c_start, c_count, w_start, n_cath)
+        bc, kc, pc, bw, kw, pw, wnode = coverage(
+            e, p, g, n_cath, n_wire, c_count, ch_depth[e, p], node_s, node_EI, node_kappa, lengths, inserted, phi
+        )
+        btot = bc + bw
+        if btot > F0:
+            lbar = dual_length(ch_len, e, p, chain_info[e, 5])
+            t_in = wp.normalize(ch_x[e, p] - ch_x[e, p - 1])
+            fd1 = ch_d1[e, p - 1]
+            fd2 = wp.cross(t_in, fd1)
+            thc = kc * lbar
+            thw = kw * lbar
+            rest_c = t_in * (wp.cos(thc) - F1) + (fd1 * wp.cos(pc) + fd2 * wp.sin(pc)) * wp.sin(thc)
+            rest_w = t_in * (wp.cos(thw) - F1) + (fd1 * wp.cos(pw) + fd2 * wp.sin(pw)) * wp.sin(thw)
+            ch_B[e, p] = btot
+            ch_dtbar[e, p] = (rest_c * bc + rest_w * bw) / btot
+
+
+@wp.func
+def add_block(band: wp.array3d(dtype=wp.float64), e: int, p: int, q: int, h: wp.mat33d):
+    """Accumulate a 3x3 block into the lower band at block (p, q) with p >= q."""
+    for a in range(3):
+        for b in range(3):
+            row = 3 * p + a
+            col = 3 * q + b
+            if row >= col:
+                band[e, row, row - col] = band[e, row, row - col] + h[a, b]
+
+
+@wp.func
+def add_rhs(rhs: wp.array2d(dtype=wp.float64), e: int, p: int, f: wp.vec3d):
+    for a in range(3):
+        rhs[e, 3 * p + a] = rhs[e, 3 * p + a] + f[a]
+
+
+@wp.kernel
+def assemble_and_solve(
+    chain_info: wp.array2d(dtype=wp.int32),
+    fault: wp.array(dtype=wp.int32),
+    dt: wp.float64,
+    contact_stiffness: wp.float64,
+    friction: wp.float64,
+    friction_speed: wp.float64,
+    velocity_damping: wp.float64,
+    edge_EA: wp.array(dtype=wp.float64),
+    n_cath: int,
+    ch_x: wp.array2d(dtype=wp.vec3d),
+    ch_x0: wp.array2d(dtype=wp.vec3d),
+    ch_v0: wp.array2d(dtype=wp.vec3d),
+    ch_len: wp.array2d(dtype=wp.float64),
+    ch_mass: wp.array2d(dtype=wp.float64),
+    ch_free: wp.array2d(dtype=wp.int32),
+    ch_B: wp.array2d(dtype=wp.float64),
+    ch_dtbar: wp.array2d(dtype=wp.vec3d),
+    ch_gap: wp.array2d(dtype=wp.float64),
+    ch_normal: wp.array2d(dtype=wp.vec3d),
+    ch_force0: wp.array2d(dtype=wp.float64),
+    ch_fext: wp.array2d(dtype=wp.vec3d),
+    band: wp.array3d(dtype=wp.float64),
+    rhs: wp.array2d(dtype=wp.float64),
+):
+    """One Newton step of the backward-Euler incremental potential, solved by banded Cholesky."""
+    e = wp.tid()
+    if fault[e] != 0:
+        return
+    n = chain_info[e, 0]
+    c_start = chain_info[e, 1]
+    c_count = chain_info[e, 2]
+    w_start = chain_info[e, 3]
+    rows = 3 * n
+    for r in range(rows):
+        rhs[e, r] = F0
+        for k in range(BAND + 1):
+            band[e, r, k] = F0
+    eye = wp.identity(n=3, dtype=wp.float64)
+    inv_dt = F1 / dt
+    inv_dt2 = inv_dt * inv_dt
+    damp = F1 / (F1 + velocity_damping * dt)
+    # Inertia, external load, wall contact and friction (node terms).
+    for p in range(n):
+        if ch_free[e, p] == 1:
+            mass = ch_mass[e, p]
+            x_hat = ch_x0[e, p] + ch_v0[e, p] * (dt * damp)
+            grad = (ch_x[e, p] - x_hat) * (mass * inv_dt2) - ch_fext[e, p]
+            hess = eye * (mass * inv_dt2)
+            gap = ch_gap[e, p]
+            nrm = ch_normal[e, p]
+            if gap < F0:
+                grad = grad - nrm * (contact_stiffness * gap)
+                hess = hess + wp.outer(nrm, nrm) * contact_stiffness
+            if ch_force0[e, p] > F0 and friction > F0:
+                proj = eye - wp.outer(nrm, nrm)
+                v_t = proj * ch_v0[e, p]
+                c_fric = friction * ch_force0[e, p] / wp.max(wp.length(v_t), friction_speed)
+                grad = grad + proj * (ch_x[e, p] - ch_x0[e, p]) * (c_fric * inv_dt)
+                hess = hess + proj * (c_fric * inv_dt)
+            add_rhs(rhs, e, p, -grad)
+            add_block(band, e, p, p, hess)
+    # Stretch springs along the chain (projected spring Hessian: never indefinite).
+    for p in range(n - 1):
+        g = chain_node(p + 1, c_start, c_count, w_start, n_cath)
+        ea = edge_EA[g - 1]
+        if g == n_cath + w_start and c_count > 0:
+            ea = edge_EA[n_cath]  # junction segment belongs to the guidewire
+        rest = ch_len[e, p]
+        k_axial = ea / rest
+        d = ch_x[e, p + 1] - ch_x[e, p]
+        ln = wp.length(d)
+        t = d / ln
+        f = t * (k_axial * (ln - rest))
+        tt = wp.outer(t, t)
+        kmat = (tt + (eye - tt) * wp.max(F0, F1 - rest / ln)) * k_axial
+        fa = ch_free[e, p] == 1
+        fb = ch_free[e, p + 1] == 1
+        if fa:
+            add_rhs(rhs, e, p, f)
+            add_block(band, e, p, p, kmat)
+        if fb:
+            add_rhs(rhs, e, p + 1, -f)
+            add_block(band, e, p + 1, p + 1, kmat)
+        if fa and fb:
+            add_block(band, e, p + 1, p, -kmat)
+    # Bending: quadratic in positions with a lagged rest turning vector (constant Hessian).
+    for p in range(1, n - 1):
+        bend = ch_B[e, p]
+        if bend > F0:
+            ia = F1 / ch_len[e, p - 1]
+            ib = F1 / ch_len[e, p]
+            w = bend / dual_length(ch_len, e, p, chain_info[e, 5])
+            res = (ch_x[e, p + 1] - ch_x[e, p]) * ib - (ch_x[e, p] - ch_x[e, p - 1]) * ia - ch_dtbar[e, p]
+            coef = wp.vec3d(ia, -(ia + ib), ib)
+            for a in range(3):
+                na = p - 1 + a
+                if ch_free[e, na] == 1:
+                    add_rhs(rhs, e, na, -res * (w * coef[a]))
+                    for b in range(a + 1):
+                        nb = p - 1 + b
+                        if ch_free[e, nb] == 1:
+                            add_block(band, e, na, nb, eye * (w * coef[a] * coef[b]))
+    # Clamped chain nodes: identity rows, zero increment.
+    for p in range(n):
+        if ch_free[e, p] == 0:
+            for a in range(3):
+                band[e, 3 * p + a, 0] = F1
+                rhs[e, 3 * p + a] = F0
+    # In-place banded Cholesky (lower band storage: band[e, r, k] = L[r, r - k]).
+    for j in range(rows):
+        kmax = wp.min(j, BAND)
+        for kk in range(kmax):
+            k = kmax - kk  # columns c = j - k in ascending order
+            c = j - k
+            s = band[e, j, k]
+            for m in range(wp.max(j - BAND, 0), c):
+                s = s - band[e, j, j - m] * band[e, c, c - m]
+            band[e, j, k] = s / band[e, c, 0]
+        s = band[e, j, 0]
+        for m in range(wp.max(j - BAND, 0), j):
+            s = s - band[e, j, j - m] * band[e, j, j - m]
+        band[e, j, 0] = wp.sqrt(wp.max(s, wp.float64(1e-30)))
+    for j in range(rows):
+        s = rhs[e, j]
+        for m in range(wp.max(j - BAND, 0), j):
+            s = s - band[e, j, j - m] * rhs[e, m]
+        rhs[e, j] = s / band[e, j, 0]
+    for jj in range(rows):
+        j = rows - 1 - jj
+        s = rhs[e, j]
+        for i in range(j + 1, wp.min(j + BAND + 1, rows)):
+            s = s - band[e, i, i - j] * rhs[e, i]
+        rhs[e, j] = s / band[e, j, 0]
+    for p in range(n):
+        if ch_free[e, p] == 1:
+            ch_x[e, p] = ch_x[e, p] + wp.vec3d(rhs[e, 3 * p], rhs[e, 3 * p + 1], rhs[e, 3 * p + 2])
+
+
+@wp.kernel
+def finish_substep(
+    chain_info: wp.array2d(dtype=wp.int32),
+    n_cath: int,
+    dt: wp.float64,
+    contact_stiffness: wp.float64,
+    max_speed: wp.float64,
+    ch_x: wp.array2d(dtype=wp.vec3d),
+    ch_x0: wp.array2d(dtype=wp.vec3d),
+    ch_free: wp.array2d(dtype=wp.int32),
+    ch_gap: wp.array2d(dtype=wp.float64),
+    ch_normal: wp.array2d(dtype=wp.vec3d),
+    fault: wp.array(dtype=wp.int32),
+    x: wp.array2d(dtype=wp.vec3d),
+    v: wp.array2d(dtype=wp.vec3d),
+    force: wp.array2d(dtype=wp.float32),
+):
+    """Contact force from the remaining penetration, projection out of the wall, velocities, fault flags.
+
+    `ch_gap`/`ch_normal` must have been re-queried at the solved positions.
+    """
+    e, p = wp.tid()
+    if p >= chain_info[e, 0] or ch_free[e, p] == 0 or fault[e] != 0:
+        return
+    g = chain_node(p, chain_info[e, 1], chain_info[e, 2], chain_info[e, 3], n_cath)
+    q = ch_x[e, p]
+    gap = ch_gap[e, p]
+    f = F0
+    if gap < F0:
+        f = -gap * contact_stiffness
+        q = q + ch_normal[e, p] * gap
+    vel = (q - ch_x0[e, p]) / dt
+    speed = wp.length(vel)
+    if not (speed <= max_speed):  # catches NaN as well
+        fault[e] = 1
+        return
+    x[e, g] = q
+    v[e, g] = vel
+    force[e, g] = wp.float32(f)
+
+
+@wp.kernel
+def clear_contacts(chain_info: wp.array2d(dtype=wp.int32), ch_gap: wp.array2d(dtype=wp.float64)):
+    """No walls: every node is free of contact (used for reference beam cases)."""
+    e, p = wp.tid()
+    if p < chain_info[e, 0]:
+        ch_gap[e, p] = wp.float64(1.0e6)
+
+
+@wp.kernel
+def place_along_route(
+    node_s: wp.array(dtype=wp.float64),
+    lengths: wp.array(dtype=wp.float64),
+    n_cath: int,
+    reset_mask: wp.array(dtype=wp.int32),
+    route: wp.array2d(dtype=wp.vec3d),
+    route_arc: wp.array2d(dtype=wp.float64),
+    route_count: wp.array(dtype=wp.int32),
+    inserted: wp.array2d(dtype=wp.float64),
+    x: wp.array2d(dtype=wp.vec3d),
+    v: wp.array2d(dtype=wp.vec3d),
+    phi: wp.array2d(dtype=wp.float64),
+    force: wp.array2d(dtype=wp.float32),
+):
+    """Lay every inserted node on the route polyline at its depth (straight past the route's end)."""
+    e, g = wp.tid()
+    if reset_mask[e] == 0:
+        return
+    dev = int(0)
+    if g >= n_cath:
+        dev = 1
+    depth = node_s[g] - (lengths[dev] - inserted[e, dev])
+    v[e, g] = wp.vec3d(F0, F0, F0)
+    phi[e, g] = F0
+    force[e, g] = wp.float32(0.0)
+    m = route_count[e]
+    if depth <= F0 or m < 2:
+        return
+    j = wp.clamp(upper_bound_row(route_arc, e, 0, m, depth) - 1, 0, m - 2)
+    a = (depth - route_arc[e, j]) / (route_arc[e, j + 1] - route_arc[e, j])
+    x[e, g] = route[e, j] + (route[e, j + 1] - route[e, j]) * a

@@ -1,0 +1,490 @@
+"""Coaxial guide catheter + guidewire dynamics against rigid vessel walls, batched over environments.
+
+Model. Each device is a discrete elastic rod (Bergou et al. 2008, "Discrete Elastic Rods") on
+Lagrangian nodes: stretch by axial springs EA/l, bending by the quadratic discrete-curvature energy
+(B / 2 l_bar) |t_i - t_{i-1} - dt_bar_i|^2 with t = edge / rest length (the quadratic bending model of
+Bergou et al. 2006, exact for isometric bending), and twist by a per-node roll angle relative to the
+space-parallel (Bishop) frame with torsional springs GJ/l. The rest turning vector dt_bar of a
+pre-curved tip is expressed in the device's material frame, so rolling the device swings its tip.
+Twist is quasi-static (as in DER): one projected-Newton step of the tridiagonal twist problem per
+sub-step. The material frame entering the rest turning is lagged by one sub-step, which makes the
+position problem quadratic in bending.
+
+Coaxial coupling follows SOFA BeamAdapter (Duriez et al. 2006): where the devices overlap, the wire
+is slaved to the catheter centreline, so coaxiality is exact, and the overlap's bending stiffness is
+the sum of both devices' (their rest curvatures combine stiffness-weighted, which is the exact
+minimiser of two coincident beams). Beyond the catheter tip the wire carries its own nodes; either
+tip may lead. The wire is always the inner device; its hub can never enter the catheter's hub
+(inserted_wire - inserted_catheter <= wire_length - catheter_length), and neither device leaves its
+sheath range. This replaces stEVE's rule of zeroing a translation that would change which device is
+inserted furthest: here tips cross freely, as they do physically.
+
+Outside the patient both devices run straight along the insertion axis (the introducer sheath):
+those nodes are prescribed, and the two sheath nodes next to the insertion point clamp position and
+tangent. Only inserted nodes touch the vessel wall.
+
+Time stepping: backward Euler on the incremental potential (the variational form of implicit
+Euler), Newton iterations each solved *directly* with a banded Cholesky factorisation of the
+3-DOF-per-node system (half-bandwidth 8), one environment per thread: O(N) per solve, the same
+complexity as BeamAdapter's block-tridiagonal solver and the direct solver of Deul et al. 2018. Why
+not XPBD/Gauss-Seidel: at an axial-to-bending stiffness ratio of ~500 per element they converge so
+slowly that the rod goes soft (RODS.md); a direct solve is exact at any stiffness ratio, and backward
+Euler is unconditionally stable, so the 7.5 Hz control step needs sub-steps only to resolve contact.
+
+Contact: penalty energy (k_c/2) min(0, gap)^2 on every free node against the signed distance field
+(linearised about the current normal, implicit in the solve), then a projection of any remaining
+penetration back onto the wall; Coulomb friction as lagged implicit viscous friction,
+F_t = -mu N v_t / max(|v_t|, eps), which equals mu N whenever the node slides faster than eps.
+Normal force magnitudes per node are kept (`RodState.contact_force`) for safety metrics.
+
+Faults: a node faster than `max_speed_mm_s` or non-finite flags its environment; flagged
+environments are frozen (no work) until the caller resets them. The rest of the batch is untouched.
+
+Known simplifications (documented, not hidden): no wire-catheter friction or clearance; the axial
+reaction of the free wire is carried by the catheter tip; torsion has no wall friction.
+
+Units: mm, s, kg throughout (see `kernels/devices.py`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import warp as wp
+
+from kernels import rod_kernels as K
+from kernels.devices import DeviceSpec, guidewire_035, neuron_max_088
+
+CATHETER, WIRE = 0, 1
+
+
+@dataclass(frozen=True)
+class RodSolverConfig:
+    """Numerical and contact parameters; every value validated on construction."""
+
+    substeps: int = 10
+    newton_iterations: int = 1
+    contact_stiffness: float = 1e5  # kg/s^2: 1 N of wall force -> 0.01 mm penetration before projection
+    friction: float = 0.1  # Coulomb coefficient (stEVE's SOFA default)
+    friction_speed_mm_s: float = 0.5  # below this sliding speed friction is viscous (regularised stick)
+    velocity_damping: float = 1.0  # 1/s, mass-proportional
+    max_speed_mm_s: float = 5e3  # fault bound on any node's speed
+    junction_fraction: float = 0.25  # a wire node closer than this x spacing beyond the catheter tip stays slaved
+
+    def __post_init__(self) -> None:
+        checks = [
+            ("substeps", self.substeps >= 1, ">= 1"),
+            ("newton_iterations", self.newton_iterations >= 1, ">= 1"),
+            ("contact_stiffness", self.contact_stiffness > 0, "> 0"),
+            ("friction", self.friction >= 0, ">= 0"),
+            ("friction_speed_mm_s", self.friction_speed_mm_s > 0, "> 0"),
+            ("velocity_damping", self.velocity_damping >= 0, ">= 0"),
+            ("max_speed_mm_s", self.max_speed_mm_s > 0, "> 0"),
+            ("junction_fraction", 0 <= self.junction_fraction < 1, "in [0, 1)"),
+        ]
+        for name, ok, valid in checks:
+            if not ok:
+                raise ValueError(f"RodSolverConfig.{name} = {getattr(self, name)!r} is invalid; must be {valid}")
+
+
+class RodModel:
+    """Static per-node parameters of the two devices (never changes during a run)."""
+
+    def __init__(
+        self,
+        catheter: DeviceSpec | None = None,
+        wire: DeviceSpec | None = None,
+        device: str = "cpu",
+    ) -> None:
+        self.catheter = catheter or neuron_max_088()
+        self.wire = wire or guidewire_035()
+        if self.wire.outer_diameter_mm >= self.catheter.inner_diameter_mm:
+            raise ValueError(
+                f"guidewire outer diameter {self.wire.outer_diameter_mm:.3f} mm does not fit the catheter's "
+                f"inner diameter {self.catheter.inner_diameter_mm:.3f} mm"
+            )
+        self.device = wp.get_device(device)
+        self.n_cath, self.n_wire = self.catheter.num_nodes, self.wire.num_nodes
+        self.num_nodes = self.n_cath + self.n_wire
+        node_s, density, ei, kappa, radius, ea, gj = [], [], [], [], [], [], []
+        for spec in (self.catheter, self.wire):
+            s = spec.node_material_coordinates()
+            node_s.append(s)
+            density.append(np.full_like(s, spec.linear_density))
+            ei.append(np.full_like(s, spec.bending_stiffness))
+            kappa.append(spec.rest_curvature_per_node(s))
+            radius.append(np.full_like(s, spec.outer_radius_mm))
+            ea.append(np.full_like(s, spec.axial_stiffness))
+            gj.append(np.full_like(s, spec.torsional_stiffness))
+        self.node_s_np = np.concatenate(node_s)
+        lengths = np.array([self.catheter.length_mm, self.wire.length_mm])
+        # Keep at least two nodes of each device in the sheath, so the clamp always exists.
+        max_inserted = lengths - np.array([node_s[0][1], node_s[1][1]]) - 1e-6
+
+        def f64(a):
+            return wp.array(np.asarray(a, dtype=np.float64), dtype=wp.float64, device=self.device)
+
+        self.node_s = f64(self.node_s_np)
+        self.node_lin_density = f64(np.concatenate(density))
+        self.node_EI = f64(np.concatenate(ei))
+        self.node_kappa = f64(np.concatenate(kappa))
+        self.node_radius = wp.array(np.concatenate(radius).astype(np.float32), dtype=wp.float32, device=self.device)
+        self.edge_EA = f64(np.concatenate(ea))
+        self.edge_GJ = f64(np.concatenate(gj))
+        self.lengths = f64(lengths)
+        self.lengths_np = lengths
+        self.max_inserted = f64(max_inserted)
+        self.max_inserted_np = max_inserted
+
+    def device_slice(self, dev: int) -> slice:
+        return slice(0, self.n_cath) if dev == CATHETER else slice(self.n_cath, self.num_nodes)
+
+
+@dataclass
+class RodState:
+    """Time-varying arrays of a batch: positions, velocities, twist, inserted lengths, contact, faults."""
+
+    x: wp.array  # (E, nodes) vec3d, mm
+    v: wp.array  # (E, nodes) vec3d, mm/s
+    phi: wp.array  # (E, nodes) float64, roll of the material frame, rad
+    contact_force: wp.array  # (E, nodes) float32, wall normal force magnitude, kg mm/s^2 (= mN)
+    inserted: wp.array  # (E, 2) float64, inserted length per device, mm
+    base_roll: wp.array  # (E, 2) float64, proximal rotation per device, rad
+    fault: wp.array  # (E,) int32, 1 = diverged, reset me
+
+    @property
+    def num_envs(self) -> int:
+        return self.x.shape[0]
+
+
+@dataclass
+class RodControl:
+    """Proximal actuation per device and environment, plus optional external node loads (tests)."""
+
+    translation_mm_s: wp.array  # (E, 2) float64
+    rotation_rad_s: wp.array  # (E, 2) float64
+    external_force: wp.array  # (E, nodes) vec3d, kg mm/s^2
+
+
+@dataclass
+class RodScene:
+    """Where each environment's devices enter the patient, and which walls they touch."""
+
+    insertion_point: wp.array  # (E,) vec3d, mm
+    insertion_direction: wp.array  # (E,) vec3d, unit, pointing into the patient
+    reference_normal: wp.array  # (E,) vec3d, unit, perpendicular to the insertion direction
+    walls: object | None = None  # an SDF field with `.query_chain(...)`; None = no walls
+    patient: wp.array | None = None  # (E,) int32, index into the SDF field's patients
+    scale: wp.array | None = None  # (E, 2) float32, (width, height) augmentation
+    extras: dict = field(default_factory=dict)
+
+
+def make_scene(insertion_points: np.ndarray, insertion_directions: np.ndarray, device="cpu", **kw) -> RodScene:
+    """Scene arrays from numpy (E, 3) points and directions; builds a deterministic reference normal."""
+    dirs = np.asarray(insertion_directions, dtype=np.float64)
+    dirs = dirs / np.linalg.norm(dirs, axis=1, keepdims=True)
+    helper = np.where(np.abs(dirs[:, 2:3]) < 0.9, np.array([[0.0, 0.0, 1.0]]), np.array([[1.0, 0.0, 0.0]]))
+    normal = np.cross(dirs, helper)
+    normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+
+    def v3(a):
+        return wp.array(np.asarray(a, dtype=np.float64), dtype=wp.vec3d, device=device)
+
+    return RodScene(v3(insertion_points), v3(dirs), v3(normal), **kw)
+
+
+class RodSolver:
+    """Steps a batch of coaxial rod pairs: `step(state, control, scene, dt)` advances in place."""
+
+    def __init__(self, model: RodModel, num_envs: int, config: RodSolverConfig | None = None) -> None:
+        if num_envs < 1:
+            raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+        self.model = model
+        self.config = config or RodSolverConfig()
+        self.num_envs = num_envs
+        e, n, dev = num_envs, model.num_nodes, model.device
+
+        def z(shape, dtype):
+            return wp.zeros(shape, dtype=dtype, device=dev)
+
+        self.chain_info = z((e, 8), wp.int32)
+        self.feed_vel = z((e, 2), wp.float64)
+        self.ch_x, self.ch_x0, self.ch_v0 = (z((e, n), wp.vec3d) for _ in range(3))
+        self.ch_depth, self.ch_len, self.ch_mass = (z((e, n), wp.float64) for _ in range(3))
+        self.ch_radius, self.ch_force0, self.ch_B, self.ch_gap = (z((e, n), wp.float64) for _ in range(4))
+        self.ch_free = z((e, n), wp.int32)
+        self.ch_fext, self.ch_d1, self.ch_dtbar, self.ch_normal = (z((e, n), wp.vec3d) for _ in range(4))
+        self.tw_grad, self.tw_hess, self.tw_c, self.tw_d = (z((e, n), wp.float64) for _ in range(4))
+        self.band = z((e, 3 * n, K.BAND + 1), wp.float64)
+        self.rhs = z((e, 3 * n), wp.float64)
+
+    # ----------------------------------------------------------------------------------- allocation
+    def make_state(self) -> RodState:
+        e, n, dev = self.num_envs, self.model.num_nodes, self.model.device
+        return RodState(
+            x=wp.zeros((e, n), dtype=wp.vec3d, device=dev),
+            v=wp.zeros((e, n), dtype=wp.vec3d, device=dev),
+            phi=wp.zeros((e, n), dtype=wp.float64, device=dev),
+            contact_force=wp.zeros((e, n), dtype=wp.float32, device=dev),
+            inserted=wp.zeros((e, 2), dtype=wp.float64, device=dev),
+            base_roll=wp.zeros((e, 2), dtype=wp.float64, device=dev),
+            fault=wp.zeros(e, dtype=wp.int32, device=dev),
+        )
+
+    def make_control(self) -> RodControl:
+        e, n, dev = self.num_envs, self.model.num_nodes, self.model.device
+        return RodControl(
+            translation_mm_s=wp.zeros((e, 2), dtype=wp.float64, device=dev),
+            rotation_rad_s=wp.zeros((e, 2), dtype=wp.float64, device=dev),
+            external_force=wp.zeros((e, n), dtype=wp.vec3d, device=dev),
+        )
+
+    # ----------------------------------------------------------------------------------- reset
+    def reset(
+        self,
+        state: RodState,
+        scene: RodScene,
+        env_mask: np.ndarray,
+        routes: list[np.ndarray],
+        inserted_mm: np.ndarray,
+    ) -> None:
+        """Place the devices of the masked environments along route polylines (starting at the insertion point).
+
+        `routes[i]` is an (M_i, 3) polyline for the i-th masked environment; `inserted_mm` is (k, 2).
+        Twist, velocities, contact forces and fault flags of those environments are cleared.
+        """
+        mask = np.asarray(env_mask, dtype=bool)
+        idx = np.flatnonzero(mask)
+        if len(routes) != len(idx) or np.asarray(inserted_mm).shape != (len(idx), 2):
+            raise ValueError(
+                f"reset: {len(idx)} environments masked but {len(routes)} routes and inserted shape "
+                f"{np.asarray(inserted_mm).shape} given (expected ({len(idx)}, 2))"
+            )
+        ins = np.asarray(inserted_mm, dtype=np.float64)
+        bad = np.flatnonzero((ins < 0).any(axis=1) | (ins > self.model.max_inserted_np).any(axis=1))
+        if bad.size:
+            raise ValueError(
+                f"reset: inserted lengths {ins[bad[0]].tolist()} of env {int(idx[bad[0]])} outside "
+                f"[0, {self.model.max_inserted_np.round(1).tolist()}] mm"
+            )
+        m = max(2, max(len(r) for r in routes)) if routes else 2
+        e = self.num_envs
+        route = np.zeros((e, m, 3))
+        arc = np.zeros((e, m))
+        count = np.zeros(e, dtype=np.int32)
+        for k, i in enumerate(idx):
+            r = np.asarray(routes[k], dtype=np.float64)
+            route[i, : len(r)] = r
+            arc[i, : len(r)] = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(r, axis=0), axis=1))])
+            count[i] = len(r)
+        dev = self.model.device
+        inserted = state.inserted.numpy()
+        inserted[idx] = ins
+        state.inserted.assign(inserted)
+        for arr in (state.base_roll,):
+            a = arr.numpy()
+            a[idx] = 0.0
+            arr.assign(a)
+        fault = state.fault.numpy()
+        fault[idx] = 0
+        state.fault.assign(fault)
+        mask_wp = wp.array(mask.astype(np.int32), dtype=wp.int32, device=dev)
+        md = self.model
+        wp.launch(
+            K.place_along_route,
+            dim=(e, md.num_nodes),
+            inputs=[
+                md.node_s,
+                md.lengths,
+                md.n_cath,
+                mask_wp,
+                wp.array(route, dtype=wp.vec3d, device=dev),
+                wp.array(arc, dtype=wp.float64, device=dev),
+                wp.array(count, dtype=wp.int32, device=dev),
+                state.inserted,
+                state.x,
+                state.v,
+                state.phi,
+                state.contact_force,
+            ],
+            device=dev,
+        )
+        self.feed_vel.zero_()
+        self._place(state, scene)
+
+    # ----------------------------------------------------------------------------------- stepping
+    def _place(self, state: RodState, scene: RodScene) -> None:
+        md, e = self.model, self.num_envs
+        wp.launch(
+            K.plan_chain,
+            dim=e,
+            inputs=[md.node_s, md.lengths, md.n_cath, md.n_wire, wp.float64(self.config.junction_fraction)],
+            outputs=[state.inserted, self.chain_info],
+            device=md.device,
+        )
+        wp.launch(
+            K.place_kinematic_nodes,
+            dim=(e, md.num_nodes),
+            inputs=[
+                md.node_s,
+                md.lengths,
+                md.n_cath,
+                state.inserted,
+                state.base_roll,
+                self.feed_vel,
+                self.chain_info,
+                scene.insertion_point,
+                scene.insertion_direction,
+                state.x,
+                state.v,
+                state.phi,
+                state.contact_force,
+            ],
+            device=md.device,
+        )
+
+    def _query_walls(self, scene: RodScene) -> None:
+        e, n = self.num_envs, self.model.num_nodes
+        if scene.walls is None:
+            wp.launch(K.clear_contacts, dim=(e, n), inputs=[self.chain_info, self.ch_gap], device=self.model.device)
+        else:
+            scene.walls.query_chain(self, scene)
+
+    def substep(self, state: RodState, control: RodControl, scene: RodScene, dt: float) -> None:
+        md, cfg, e, n, dev = self.model, self.config, self.num_envs, self.model.num_nodes, self.model.device
+        dt64 = wp.float64(dt)
+        wp.launch(
+            K.advance_inserted,
+            dim=e,
+            inputs=[md.lengths, md.max_inserted, control.translation_mm_s, control.rotation_rad_s, dt64, state.fault],
+            outputs=[state.inserted, state.base_roll, self.feed_vel],
+            device=dev,
+        )
+        self._place(state, scene)
+        wp.launch(
+            K.gather_chain,
+            dim=(e, n),
+            inputs=[
+                md.node_s,
+                md.node_lin_density,
+                md.node_radius,
+                md.lengths,
+                md.n_cath,
+                state.inserted,
+                self.chain_info,
+                state.x,
+                state.v,
+                state.contact_force,
+                control.external_force,
+            ],
+            outputs=[
+                self.ch_x,
+                self.ch_x0,
+                self.ch_v0,
+                self.ch_depth,
+                self.ch_len,
+                self.ch_mass,
+                self.ch_radius,
+                self.ch_free,
+                self.ch_force0,
+                self.ch_fext,
+            ],
+            device=dev,
+        )
+        wp.launch(
+            K.frames_and_twist,
+            dim=e,
+            inputs=[
+                md.node_s,
+                md.node_EI,
+                md.node_kappa,
+                md.edge_GJ,
+                md.lengths,
+                md.n_cath,
+                md.n_wire,
+                state.inserted,
+                self.chain_info,
+                scene.reference_normal,
+                state.fault,
+                self.ch_x,
+                self.ch_depth,
+                self.ch_len,
+                state.phi,
+                self.tw_grad,
+                self.tw_hess,
+                self.tw_c,
+                self.tw_d,
+                self.ch_d1,
+                self.ch_B,
+                self.ch_dtbar,
+            ],
+            device=dev,
+        )
+        for _ in range(cfg.newton_iterations):
+            self._query_walls(scene)
+            wp.launch(
+                K.assemble_and_solve,
+                dim=e,
+                inputs=[
+                    self.chain_info,
+                    state.fault,
+                    dt64,
+                    wp.float64(cfg.contact_stiffness),
+                    wp.float64(cfg.friction),
+                    wp.float64(cfg.friction_speed_mm_s),
+                    wp.float64(cfg.velocity_damping),
+                    md.edge_EA,
+                    md.n_cath,
+                    self.ch_x,
+                    self.ch_x0,
+                    self.ch_v0,
+                    self.ch_len,
+                    self.ch_mass,
+                    self.ch_free,
+                    self.ch_B,
+                    self.ch_dtbar,
+                    self.ch_gap,
+                    self.ch_normal,
+                    self.ch_force0,
+                    self.ch_fext,
+                    self.band,
+                    self.rhs,
+                ],
+                device=dev,
+            )
+        self._query_walls(scene)
+        wp.launch(
+            K.finish_substep,
+            dim=(e, n),
+            inputs=[
+                self.chain_info,
+                md.n_cath,
+                dt64,
+                wp.float64(cfg.contact_stiffness),
+                wp.float64(cfg.max_speed_mm_s),
+                self.ch_x,
+                self.ch_x0,
+                self.ch_free,
+                self.ch_gap,
+                self.ch_normal,
+                state.fault,
+                state.x,
+                state.v,
+                state.contact_force,
+            ],
+            device=dev,
+        )
+
+    def step(self, state: RodState, control: RodControl, scene: RodScene, dt: float) -> None:
+        """Advance by `dt` seconds (one environment step) in `config.substeps` sub-steps."""
+        h = dt / self.config.substeps
+        for _ in range(self.config.substeps):
+            self.substep(state, control, scene, h)
+        self.feed_vel.zero_()
+        self._place(state, scene)
+
+
+def rotation_limit_rad_s() -> float:
+    return math.pi
