@@ -416,6 +416,30 @@ def coverage(
     return bc, kc, pc, bw, kw, pw, wnode
 
 
+@wp.func
+def edge_bending_stiffness(
+    e: int,
+    q: int,
+    first_free: int,
+    c_start: int,
+    c_count: int,
+    ch_depth: wp.array2d(dtype=wp.float64),
+    node_EI: wp.array(dtype=wp.float64),
+    wire_EI: wp.float64,
+    wire_tip_depth: wp.float64,
+):
+    """Combined bending stiffness of chain edge q (node q to q+1); effectively rigid inside the sheath."""
+    if q + 1 < first_free:
+        return wp.float64(1.0e30)
+    if q + 1 < c_count:
+        b = node_EI[c_start + q]
+        d0 = ch_depth[e, q]
+        d1 = ch_depth[e, q + 1]
+        cover = wp.clamp((wire_tip_depth - d0) / (d1 - d0), F0, F1)
+        return b + wire_EI * cover
+    return wire_EI
+
+
 @wp.kernel
 def frames_and_twist(
     node_s: wp.array(dtype=wp.float64),
@@ -526,6 +550,12 @@ def frames_and_twist(
         )
         btot = bc + bw
         if btot > F0:
+            # Hinge weight: the half-cells either side act in series (sheath = rigid, catheter tip = stepped).
+            wire_ei = node_EI[n_cath + n_wire - 2]
+            lw_tip = inserted[e, 1]
+            eb_l = edge_bending_stiffness(e, p - 1, chain_info[e, 5], c_start, c_count, ch_depth, node_EI, wire_ei, lw_tip)
+            eb_r = edge_bending_stiffness(e, p, chain_info[e, 5], c_start, c_count, ch_depth, node_EI, wire_ei, lw_tip)
+            compliance = wp.float64(0.5) * ch_len[e, p - 1] / eb_l + wp.float64(0.5) * ch_len[e, p] / eb_r
             lbar = dual_length(ch_len, e, p, chain_info[e, 5])
             t_in = wp.normalize(ch_x[e, p] - ch_x[e, p - 1])
             fd1 = ch_d1[e, p - 1]
@@ -534,7 +564,7 @@ def frames_and_twist(
             thw = kw * lbar
             rest_c = t_in * (wp.cos(thc) - F1) + (fd1 * wp.cos(pc) + fd2 * wp.sin(pc)) * wp.sin(thc)
             rest_w = t_in * (wp.cos(thw) - F1) + (fd1 * wp.cos(pw) + fd2 * wp.sin(pw)) * wp.sin(thw)
-            ch_B[e, p] = btot
+            ch_B[e, p] = F1 / compliance
             ch_dtbar[e, p] = (rest_c * bc + rest_w * bw) / btot
 
 
@@ -648,7 +678,7 @@ def assemble_and_solve(
         if bend > F0:
             ia = F1 / ch_len[e, p - 1]
             ib = F1 / ch_len[e, p]
-            w = bend / dual_length(ch_len, e, p, chain_info[e, 5])
+            w = bend
             res = (ch_x[e, p + 1] - ch_x[e, p]) * ib - (ch_x[e, p] - ch_x[e, p - 1]) * ia - ch_dtbar[e, p]
             coef = wp.vec3d(ia, -(ia + ib), ib)
             for a in range(3):

@@ -1,0 +1,349 @@
+"""Reference solutions for the rod solver: each case returns its measured error and tolerance.
+
+Used by `tests/kernels/test_rod_reference.py` (one test per case) and by
+`scripts/validate_rods.py` (the table in the README). References are analytic beam theory
+(Euler-Bernoulli; Timoshenko & Gere), the elastica computed here by an independent method
+(scipy `solve_bvp` on theta'' = -(P/EI) cos theta), and the geometry of the rest shape.
+
+Every case drives the real batched solver (`RodSolver`) through its public API; loads are applied as
+external node forces. Lengths mm, forces kg mm/s^2 (mN), stiffness kg mm^3/s^2.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from kernels.devices import DeviceSpec, guidewire_035, neuron_max_088
+from kernels.rod_solver import CATHETER, WIRE, RodModel, RodSolver, RodSolverConfig, make_scene
+
+ENV_DT = 1.0 / 7.5
+
+
+@dataclass(frozen=True)
+class CaseResult:
+    case: str
+    error: float
+    tolerance: float
+    passed: bool
+    detail: str = ""
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+def _result(case: str, error: float, tolerance: float, detail: str) -> CaseResult:
+    return CaseResult(case, float(error), float(tolerance), bool(error <= tolerance), detail)
+
+
+def uniform_device(base: DeviceSpec, length_mm: float, num_nodes: int, **kw) -> DeviceSpec:
+    """A copy of `base` with uniformly spaced nodes (for comparisons with beam theory)."""
+    h = length_mm / (num_nodes - 1)
+    from dataclasses import replace
+
+    return replace(
+        base,
+        length_mm=length_mm,
+        num_nodes=num_nodes,
+        tip_spacing_mm=h,
+        fine_length_mm=length_mm,
+        growth=1.0,
+        **kw,
+    )
+
+
+class Bench:
+    """One environment with devices along the +x axis from the origin, and no walls unless given."""
+
+    def __init__(self, catheter: DeviceSpec, wire: DeviceSpec, config: RodSolverConfig | None = None, walls=None,
+                 insertion_direction=(1.0, 0.0, 0.0), num_envs: int = 1, **scene_kw):
+        self.model = RodModel(catheter, wire)
+        self.solver = RodSolver(self.model, num_envs, config or RodSolverConfig())
+        self.state = self.solver.make_state()
+        self.control = self.solver.make_control()
+        self.num_envs = num_envs
+        direction = np.tile(np.asarray(insertion_direction, dtype=np.float64), (num_envs, 1))
+        self.scene = make_scene(np.zeros((num_envs, 3)), direction, walls=walls, **scene_kw)
+
+    def node_at_depth_zero(self, dev: int, inserted_approx: float) -> float:
+        """An inserted length that puts a node exactly at the insertion point (clean clamp)."""
+        s = self.model.node_s_np[self.model.device_slice(dev)]
+        length = self.model.lengths_np[dev]
+        j = int(np.argmin(np.abs((length - s) - inserted_approx)))
+        return float(length - s[j])
+
+    def insert(self, catheter_mm: float, wire_mm: float, route: np.ndarray | None = None) -> None:
+        if route is None:
+            direction = self.scene.insertion_direction.numpy()[0]
+            route = np.array([[0.0, 0.0, 0.0], 2000.0 * direction])
+        mask = np.ones(self.num_envs, dtype=bool)
+        self.solver.reset(
+            self.state, self.scene, mask, [route] * self.num_envs, np.tile([catheter_mm, wire_mm], (self.num_envs, 1))
+        )
+
+    def load_tip(self, dev: int, force: np.ndarray) -> None:
+        f = np.zeros((self.num_envs, self.model.num_nodes, 3))
+        tip = self.model.n_cath - 1 if dev == CATHETER else self.model.num_nodes - 1
+        f[:, tip] = force
+        self.control.external_force.assign(f)
+
+    def steps(self, n: int, dt: float = ENV_DT) -> None:
+        for _ in range(n):
+            self.solver.step(self.state, self.control, self.scene, dt)
+
+    def settle(self, max_steps: int = 200, tol_mm: float = 1e-6, dt: float = ENV_DT) -> int:
+        """Step until no node moves more than `tol_mm` in one step; returns the steps taken."""
+        prev = self.state.x.numpy().copy()
+        for k in range(max_steps):
+            self.steps(1, dt)
+            now = self.state.x.numpy().copy()
+            if np.max(np.abs(now - prev)) < tol_mm:
+                return k + 1
+            prev = now
+        return max_steps
+
+    def nodes(self, dev: int) -> np.ndarray:
+        return self.state.x.numpy()[0, self.model.device_slice(dev)]
+
+    def depths(self, dev: int) -> np.ndarray:
+        s = self.model.node_s_np[self.model.device_slice(dev)]
+        return s - (self.model.lengths_np[dev] - self.state.inserted.numpy()[0, dev])
+
+
+def _straight_wire(length_mm=200.0, num_nodes=81) -> DeviceSpec:
+    return uniform_device(guidewire_035(), length_mm, num_nodes, tip_angle_deg=0.0)
+
+
+def _parked_catheter() -> DeviceSpec:
+    return uniform_device(neuron_max_088(), 300.0, 31)
+
+
+# ------------------------------------------------------------------------------------------ cases
+def cantilever_small_deflection() -> CaseResult:
+    """Clamped wire, transverse tip load P: tip deflection P L^3 / (3 E I), within 1%."""
+    wire = _straight_wire()
+    bench = Bench(_parked_catheter(), wire)
+    length = bench.node_at_depth_zero(WIRE, 100.0)
+    bench.insert(0.0, length)
+    ei = wire.bending_stiffness
+    load = 0.005 * 3.0 * ei / length**2  # 0.5% of L deflection: linear regime
+    bench.load_tip(WIRE, np.array([0.0, 0.0, load]))
+    bench.settle()
+    measured = bench.nodes(WIRE)[-1, 2]
+    expected = load * length**3 / (3.0 * ei)
+    err = abs(measured / expected - 1.0)
+    return _result("cantilever_small_deflection", err, 0.01, f"delta {measured:.5f} mm vs {expected:.5f} mm")
+
+
+def elastica_tip(alpha: float) -> tuple[float, float]:
+    """Tip (x/L, y/L) of a clamped elastica under a transverse tip load, alpha = P L^2 / EI.
+
+    Solves theta'' = -alpha cos(theta) on [0, 1], theta(0) = 0, theta'(1) = 0, with scipy's
+    collocation BVP solver, then integrates the tangent.
+    """
+    from scipy.integrate import cumulative_trapezoid, solve_bvp
+
+    s = np.linspace(0.0, 1.0, 401)
+
+    def rhs(_s, y):
+        return np.vstack([y[1], -alpha * np.cos(y[0])])
+
+    def bc(ya, yb):
+        return np.array([ya[0], yb[1]])
+
+    guess = np.vstack([0.5 * alpha * s * (2 - s) * 0.5, 0.5 * alpha * (1 - s)])
+    sol = solve_bvp(rhs, bc, s, guess, tol=1e-8, max_nodes=100000)
+    if not sol.success:
+        raise RuntimeError(f"elastica BVP failed for alpha={alpha}: {sol.message}")
+    theta = sol.sol(s)[0]
+    x = cumulative_trapezoid(np.cos(theta), s, initial=0.0)
+    y = cumulative_trapezoid(np.sin(theta), s, initial=0.0)
+    return float(x[-1]), float(y[-1])
+
+
+def cantilever_large_deflection() -> CaseResult:
+    """Tip load with deflection >= 30% of L, against the elastica: tip position within 2% of L."""
+    wire = _straight_wire()
+    bench = Bench(_parked_catheter(), wire)
+    length = bench.node_at_depth_zero(WIRE, 100.0)
+    bench.insert(0.0, length)
+    ei = wire.bending_stiffness
+    alpha = 2.0
+    bench.load_tip(WIRE, np.array([0.0, 0.0, alpha * ei / length**2]))
+    bench.settle()
+    tip = bench.nodes(WIRE)[-1]
+    ref_x, ref_y = elastica_tip(alpha)
+    err = math.hypot(tip[0] / length - ref_x, tip[2] / length - ref_y)
+    return _result(
+        "cantilever_large_deflection",
+        err,
+        0.02,
+        f"tip/L ({tip[0] / length:.4f}, {tip[2] / length:.4f}) vs elastica ({ref_x:.4f}, {ref_y:.4f})",
+    )
+
+
+def _tip_angle_deg(nodes: np.ndarray, s: np.ndarray, curved_from: float) -> float:
+    j = int(np.searchsorted(s, curved_from))
+    t0 = nodes[j] - nodes[j - 1]
+    t1 = nodes[-1] - nodes[-2]
+    cos = np.dot(t0, t1) / (np.linalg.norm(t0) * np.linalg.norm(t1))
+    return math.degrees(math.acos(np.clip(cos, -1.0, 1.0)))
+
+
+def _jtip_bench() -> tuple[Bench, DeviceSpec]:
+    wire = guidewire_035(length_mm=300.0, num_nodes=120)
+    bench = Bench(_parked_catheter(), wire)
+    bench.insert(0.0, bench.node_at_depth_zero(WIRE, 80.0))
+    return bench, wire
+
+
+def precurved_tip_rest_shape() -> CaseResult:
+    """A J-tip released with no load takes its rest shape: tip angle within 1 degree."""
+    bench, wire = _jtip_bench()
+    bench.settle()
+    s = bench.model.node_s_np[bench.model.device_slice(WIRE)]
+    angle = _tip_angle_deg(bench.nodes(WIRE), s, wire.length_mm - wire.tip_arc_length_mm)
+    return _result("precurved_tip_rest_shape", abs(angle - wire.tip_angle_deg), 1.0,
+                   f"tip angle {angle:.3f} deg vs {wire.tip_angle_deg} deg")
+
+
+def precurved_tip_load_and_recover() -> CaseResult:
+    """Under a tip load the J-tip bends (angle changes > 10 deg); unloaded it recovers within 1 degree."""
+    bench, wire = _jtip_bench()
+    bench.settle()
+    s = bench.model.node_s_np[bench.model.device_slice(WIRE)]
+    start = wire.length_mm - wire.tip_arc_length_mm
+    rest = _tip_angle_deg(bench.nodes(WIRE), s, start)
+    tip = bench.nodes(WIRE)
+    bend_dir = tip[-1] - tip[int(np.searchsorted(s, start))]
+    bend_dir[0] = 0.0
+    bend_dir /= np.linalg.norm(bend_dir)
+    load = 0.5 * wire.bending_stiffness / wire.tip_radius_mm**2  # opens the hook
+    bench.load_tip(WIRE, -load * bend_dir)
+    bench.settle()
+    loaded = _tip_angle_deg(bench.nodes(WIRE), s, start)
+    bench.control.external_force.zero_()
+    bench.settle()
+    recovered = _tip_angle_deg(bench.nodes(WIRE), s, start)
+    bent_enough = abs(loaded - rest) > 10.0
+    err = abs(recovered - rest) if bent_enough else float("inf")
+    return _result("precurved_tip_load_and_recover", err, 1.0,
+                   f"rest {rest:.2f}, loaded {loaded:.2f}, recovered {recovered:.2f} deg")
+
+
+def torsion_transmission() -> CaseResult:
+    """Rotating the proximal end by 90 degrees swings the J-tip's plane by 90 degrees (within 1)."""
+    bench, wire = _jtip_bench()
+    bench.settle()
+    s = bench.model.node_s_np[bench.model.device_slice(WIRE)]
+    j = int(np.searchsorted(s, wire.length_mm - wire.tip_arc_length_mm))
+
+    def plane_dir():
+        x = bench.nodes(WIRE)
+        d = x[-1] - x[j]
+        return d[1:] / np.linalg.norm(d[1:])
+
+    before = plane_dir()
+    turn = math.pi / 2
+    rot = np.zeros((1, 2))
+    rot[0, WIRE] = turn / ENV_DT
+    bench.control.rotation_rad_s.assign(rot)
+    bench.steps(1)
+    bench.control.rotation_rad_s.zero_()
+    bench.settle()
+    after = plane_dir()
+    swing = math.degrees(math.atan2(before[0] * after[1] - before[1] * after[0], before @ after))
+    return _result("torsion_transmission", abs(swing - 90.0), 1.0, f"tip plane swung {swing:.3f} deg for 90 deg")
+
+
+def first_bending_frequency() -> CaseResult:
+    """Free vibration of a cantilever: first period within 3% of Euler-Bernoulli (beta_1 L = 1.8751)."""
+    wire = _straight_wire()
+    bench = Bench(_parked_catheter(), wire, RodSolverConfig(substeps=1, velocity_damping=0.0))
+    length = bench.node_at_depth_zero(WIRE, 100.0)
+    bench.insert(0.0, length)
+    ei, rho_a = wire.bending_stiffness, wire.linear_density
+    omega = 1.8751**2 * math.sqrt(ei / (rho_a * length**4))
+    period = 2 * math.pi / omega
+    bench.load_tip(WIRE, np.array([0.0, 0.0, 0.01 * 3 * ei / length**2]))
+    bench.settle(dt=0.05)
+    bench.control.external_force.zero_()
+    dt = period / 400
+    z = []
+    for _ in range(1000):
+        bench.steps(1, dt)
+        z.append(bench.nodes(WIRE)[-1, 2])
+    z = np.asarray(z)
+    t = dt * np.arange(1, len(z) + 1)
+    idx = np.flatnonzero(np.sign(z[:-1]) != np.sign(z[1:]))
+    crossings = t[idx] - z[idx] * (t[idx + 1] - t[idx]) / (z[idx + 1] - z[idx])
+    measured = 2.0 * float(np.mean(np.diff(crossings)))
+    return _result("first_bending_frequency", abs(measured / period - 1.0), 0.03,
+                   f"period {measured:.4f} s vs {period:.4f} s")
+
+
+def coaxial_overlap_stiffness() -> CaseResult:
+    """Wire fully inside the catheter: tip deflection matches P L^3 / (3 (EI_cath + EI_wire)) within 2%,
+    and the wire nodes lie on the catheter centreline."""
+    cath = uniform_device(neuron_max_088(), 300.0, 121)
+    wire = _straight_wire(400.0, 161)
+    bench = Bench(cath, wire)
+    length = bench.node_at_depth_zero(CATHETER, 100.0)
+    bench.insert(length, length - 0.5)
+    b_sum = cath.bending_stiffness + wire.bending_stiffness
+    load = 0.005 * 3 * b_sum / length**2
+    bench.load_tip(CATHETER, np.array([0.0, 0.0, load]))
+    bench.settle()
+    measured = bench.nodes(CATHETER)[-1, 2]
+    expected = load * length**3 / (3 * b_sum)
+    # Coaxiality: inserted wire nodes against the catheter polyline.
+    cx = bench.nodes(CATHETER)[bench.depths(CATHETER) > -1e-9]
+    wx = bench.nodes(WIRE)[bench.depths(WIRE) > 0]
+    dist = max(_point_polyline_distance(p, cx) for p in wx)
+    err = abs(measured / expected - 1.0)
+    if dist > 1e-6:
+        err = float("inf")
+    return _result("coaxial_overlap_stiffness", err, 0.02,
+                   f"delta {measured:.5f} vs {expected:.5f} mm; max wire-off-axis {dist:.2e} mm")
+
+
+def coaxial_wire_leading() -> CaseResult:
+    """Wire leading the catheter by 40 mm: tip deflection of the stepped cantilever within 2%."""
+    cath = uniform_device(neuron_max_088(), 300.0, 121)
+    wire = _straight_wire(400.0, 161)
+    bench = Bench(cath, wire)
+    lc = bench.node_at_depth_zero(CATHETER, 60.0)
+    lw = bench.node_at_depth_zero(WIRE, lc + 40.0)
+    bench.insert(lc, lw)
+    b1 = cath.bending_stiffness + wire.bending_stiffness
+    b2 = wire.bending_stiffness
+    load = 0.002 * 3 * b2 / lw**2
+    bench.load_tip(WIRE, np.array([0.0, 0.0, load]))
+    bench.settle()
+    measured = bench.nodes(WIRE)[-1, 2]
+    free = lw - lc
+    expected = load / 3.0 * ((lw**3 - free**3) / b1 + free**3 / b2)
+    err = abs(measured / expected - 1.0)
+    return _result("coaxial_wire_leading", err, 0.02, f"delta {measured:.5f} vs {expected:.5f} mm")
+
+
+def _point_polyline_distance(p: np.ndarray, line: np.ndarray) -> float:
+    a, b = line[:-1], line[1:]
+    ab = b - a
+    t = np.clip(np.einsum("ij,ij->i", p - a, ab) / np.einsum("ij,ij->i", ab, ab), 0.0, 1.0)
+    return float(np.min(np.linalg.norm(a + ab * t[:, None] - p, axis=1)))
+
+
+BEAM_CASES: dict[str, Callable[[], CaseResult]] = {
+    "cantilever_small_deflection": cantilever_small_deflection,
+    "cantilever_large_deflection": cantilever_large_deflection,
+    "precurved_tip_rest_shape": precurved_tip_rest_shape,
+    "precurved_tip_load_and_recover": precurved_tip_load_and_recover,
+    "torsion_transmission": torsion_transmission,
+    "first_bending_frequency": first_bending_frequency,
+    "coaxial_overlap_stiffness": coaxial_overlap_stiffness,
+    "coaxial_wire_leading": coaxial_wire_leading,
+}
