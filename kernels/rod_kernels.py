@@ -18,6 +18,8 @@ put ~1e-5 mm of round-off into springs of ~5e4 kg/s^2 stiffness.
 
 import warp as wp
 
+from kernels.sdf import SdfField, sdf_eval
+
 BAND = 8  # scalar half-bandwidth of the 3-DOF-per-node system: bending couples node i with i +/- 2
 F0 = wp.constant(wp.float64(0.0))
 F1 = wp.constant(wp.float64(1.0))
@@ -306,6 +308,7 @@ def gather_chain(
     ch_free: wp.array2d(dtype=wp.int32),
     ch_force0: wp.array2d(dtype=wp.float64),
     ch_fext: wp.array2d(dtype=wp.vec3d),
+    predict_dt: wp.float64,
 ):
     e, p = wp.tid()
     n = chain_info[e, 0]
@@ -320,9 +323,9 @@ def gather_chain(
     depth = node_s[g] - oc
     if g >= n_cath:
         depth = node_s[g] - ow
-    ch_x[e, p] = x[e, g]
     ch_x0[e, p] = x[e, g]
     ch_v0[e, p] = v[e, g]
+    ch_x[e, p] = x[e, g]
     ch_depth[e, p] = depth
     ch_force0[e, p] = wp.float64(force[e, g])
     ch_fext[e, p] = ext_force[e, g]
@@ -330,6 +333,8 @@ def gather_chain(
     if p < chain_info[e, 5]:
         free = 0
     ch_free[e, p] = free
+    if free == 1:
+        ch_x[e, p] = x[e, g] + v[e, g] * predict_dt
     # Rest length to the next chain node: material spacing inside a device, depth gap at the junction.
     if p < n - 1:
         g1 = chain_node(p + 1, c_start, c_count, w_start, n_cath)
@@ -594,6 +599,7 @@ def assemble_and_solve(
     friction: wp.float64,
     friction_speed: wp.float64,
     velocity_damping: wp.float64,
+    max_step: wp.float64,
     edge_EA: wp.array(dtype=wp.float64),
     n_cath: int,
     ch_x: wp.array2d(dtype=wp.vec3d),
@@ -610,6 +616,7 @@ def assemble_and_solve(
     ch_fext: wp.array2d(dtype=wp.vec3d),
     band: wp.array3d(dtype=wp.float64),
     rhs: wp.array2d(dtype=wp.float64),
+    ch_fn: wp.array2d(dtype=wp.float64),
 ):
     """One Newton step of the backward-Euler incremental potential, solved by banded Cholesky."""
     e = wp.tid()
@@ -641,9 +648,11 @@ def assemble_and_solve(
                 grad = grad - nrm * (contact_stiffness * gap)
                 hess = hess + wp.outer(nrm, nrm) * contact_stiffness
             if ch_force0[e, p] > F0 and friction > F0:
+                # Coulomb friction as implicit viscous drag with the lagged slip speed: it only ever
+                # opposes the new slip (no reversal chatter) and equals mu N while sliding steadily.
                 proj = eye - wp.outer(nrm, nrm)
-                v_t = proj * ch_v0[e, p]
-                c_fric = friction * ch_force0[e, p] / wp.max(wp.length(v_t), friction_speed)
+                speed = wp.length(proj * ch_v0[e, p])
+                c_fric = friction * ch_force0[e, p] / wp.max(speed, friction_speed)
                 grad = grad + proj * (ch_x[e, p] - ch_x0[e, p]) * (c_fric * inv_dt)
                 hess = hess + proj * (c_fric * inv_dt)
             add_rhs(rhs, e, p, -grad)
@@ -720,9 +729,24 @@ def assemble_and_solve(
         for i in range(j + 1, wp.min(j + BAND + 1, rows)):
             s = s - band[e, i, i - j] * rhs[e, i]
         rhs[e, j] = s / band[e, j, 0]
+    # Trust region: no node moves more than max_step per Newton step, so contacts are met before
+    # a node can jump through a wall (the step is scaled as a whole, keeping its direction).
+    largest = F0
     for p in range(n):
         if ch_free[e, p] == 1:
-            ch_x[e, p] = ch_x[e, p] + wp.vec3d(rhs[e, 3 * p], rhs[e, 3 * p + 1], rhs[e, 3 * p + 2])
+            largest = wp.max(largest, wp.length(wp.vec3d(rhs[e, 3 * p], rhs[e, 3 * p + 1], rhs[e, 3 * p + 2])))
+    shrink = F1
+    if largest > max_step:
+        shrink = max_step / largest
+    for p in range(n):
+        if ch_free[e, p] == 1:
+            dx = wp.vec3d(rhs[e, 3 * p], rhs[e, 3 * p + 1], rhs[e, 3 * p + 2]) * shrink
+            ch_x[e, p] = ch_x[e, p] + dx
+            # Normal force the solve applied: penalty on the linearised clearance at the new position.
+            fn = F0
+            if ch_gap[e, p] < F0:
+                fn = wp.max(F0, -(ch_gap[e, p] - wp.dot(ch_normal[e, p], dx)) * contact_stiffness)
+            ch_fn[e, p] = fn
 
 
 @wp.kernel
@@ -730,8 +754,9 @@ def finish_substep(
     chain_info: wp.array2d(dtype=wp.int32),
     n_cath: int,
     dt: wp.float64,
-    contact_stiffness: wp.float64,
+    max_penetration: wp.float64,
     max_speed: wp.float64,
+    ch_fn: wp.array2d(dtype=wp.float64),
     ch_x: wp.array2d(dtype=wp.vec3d),
     ch_x0: wp.array2d(dtype=wp.vec3d),
     ch_free: wp.array2d(dtype=wp.int32),
@@ -742,7 +767,7 @@ def finish_substep(
     v: wp.array2d(dtype=wp.vec3d),
     force: wp.array2d(dtype=wp.float32),
 ):
-    """Contact force from the remaining penetration, projection out of the wall, velocities, fault flags.
+    """Projection of excess penetration, velocities, contact forces and fault flags.
 
     `ch_gap`/`ch_normal` must have been re-queried at the solved positions.
     """
@@ -752,18 +777,19 @@ def finish_substep(
     g = chain_node(p, chain_info[e, 1], chain_info[e, 2], chain_info[e, 3], n_cath)
     q = ch_x[e, p]
     gap = ch_gap[e, p]
-    f = F0
-    if gap < F0:
-        f = -gap * contact_stiffness
-        q = q + ch_normal[e, p] * gap
+    if gap < -max_penetration:
+        # Only the excess is removed: a resting contact keeps its small penalty depth, so it stays
+        # active (and its normal force consistent) at the next linearisation.
+        q = q + ch_normal[e, p] * (gap + max_penetration)
     vel = (q - ch_x0[e, p]) / dt
     speed = wp.length(vel)
-    if not (speed <= max_speed):  # catches NaN as well
+    lost = gap < F0 and wp.length(ch_normal[e, p]) < wp.float64(0.5)  # outside every wall's reach
+    if not (speed <= max_speed) or lost:  # `not <=` catches NaN as well
         fault[e] = 1
         return
     x[e, g] = q
     v[e, g] = vel
-    force[e, g] = wp.float32(f)
+    force[e, g] = wp.float32(ch_fn[e, p])
 
 
 @wp.kernel
@@ -806,3 +832,28 @@ def place_along_route(
     j = wp.clamp(upper_bound_row(route_arc, e, 0, m, depth) - 1, 0, m - 2)
     a = (depth - route_arc[e, j]) / (route_arc[e, j + 1] - route_arc[e, j])
     x[e, g] = route[e, j] + (route[e, j + 1] - route[e, j]) * a
+
+
+@wp.kernel
+def query_walls(
+    field: SdfField,
+    chain_info: wp.array2d(dtype=wp.int32),
+    patient: wp.array(dtype=wp.int32),
+    scale: wp.array2d(dtype=wp.float32),
+    ch_x: wp.array2d(dtype=wp.vec3d),
+    ch_free: wp.array2d(dtype=wp.int32),
+    ch_radius: wp.array2d(dtype=wp.float64),
+    ch_gap: wp.array2d(dtype=wp.float64),
+    ch_normal: wp.array2d(dtype=wp.vec3d),
+):
+    """Wall clearance (SDF distance minus device radius; < 0 = penetrating) and outward normal per free node."""
+    e, p = wp.tid()
+    if p >= chain_info[e, 0]:
+        return
+    if ch_free[e, p] == 0:
+        ch_gap[e, p] = wp.float64(1.0e6)
+        return
+    q = ch_x[e, p]
+    r = sdf_eval(field, patient[e], scale[e, 0], scale[e, 1], wp.vec3(wp.float32(q[0]), wp.float32(q[1]), wp.float32(q[2])))
+    ch_gap[e, p] = -wp.float64(r[3]) - ch_radius[e, p]
+    ch_normal[e, p] = wp.vec3d(wp.float64(r[0]), wp.float64(r[1]), wp.float64(r[2]))

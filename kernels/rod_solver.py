@@ -56,6 +56,7 @@ import warp as wp
 
 from kernels import rod_kernels as K
 from kernels.devices import DeviceSpec, guidewire_035, neuron_max_088
+from kernels.sdf import SignedDistanceField
 
 CATHETER, WIRE = 0, 1
 
@@ -72,6 +73,8 @@ class RodSolverConfig:
     velocity_damping: float = 1.0  # 1/s, mass-proportional
     max_speed_mm_s: float = 5e3  # fault bound on any node's speed
     junction_fraction: float = 0.25  # a wire node closer than this x spacing beyond the catheter tip stays slaved
+    max_node_step_mm: float = 1.0  # trust region of one Newton step (no node jumps through a wall)
+    max_penetration_mm: float = 0.05  # deeper penetration is projected out at the end of each sub-step
 
     def __post_init__(self) -> None:
         checks = [
@@ -83,6 +86,8 @@ class RodSolverConfig:
             ("velocity_damping", self.velocity_damping >= 0, ">= 0"),
             ("max_speed_mm_s", self.max_speed_mm_s > 0, "> 0"),
             ("junction_fraction", 0 <= self.junction_fraction < 1, "in [0, 1)"),
+            ("max_node_step_mm", self.max_node_step_mm > 0, "> 0"),
+            ("max_penetration_mm", self.max_penetration_mm >= 0, ">= 0"),
         ]
         for name, ok, valid in checks:
             if not ok:
@@ -175,7 +180,7 @@ class RodScene:
     insertion_point: wp.array  # (E,) vec3d, mm
     insertion_direction: wp.array  # (E,) vec3d, unit, pointing into the patient
     reference_normal: wp.array  # (E,) vec3d, unit, perpendicular to the insertion direction
-    walls: object | None = None  # an SDF field with `.query_chain(...)`; None = no walls
+    walls: SignedDistanceField | None = None  # vessel lumens of the batch's patients; None = no walls
     patient: wp.array | None = None  # (E,) int32, index into the SDF field's patients
     scale: wp.array | None = None  # (E, 2) float32, (width, height) augmentation
     extras: dict = field(default_factory=dict)
@@ -213,7 +218,7 @@ class RodSolver:
         self.feed_vel = z((e, 2), wp.float64)
         self.ch_x, self.ch_x0, self.ch_v0 = (z((e, n), wp.vec3d) for _ in range(3))
         self.ch_depth, self.ch_len, self.ch_mass = (z((e, n), wp.float64) for _ in range(3))
-        self.ch_radius, self.ch_force0, self.ch_B, self.ch_gap = (z((e, n), wp.float64) for _ in range(4))
+        self.ch_radius, self.ch_force0, self.ch_B, self.ch_gap, self.ch_fn = (z((e, n), wp.float64) for _ in range(5))
         self.ch_free = z((e, n), wp.int32)
         self.ch_fext, self.ch_d1, self.ch_dtbar, self.ch_normal = (z((e, n), wp.vec3d) for _ in range(4))
         self.tw_grad, self.tw_hess, self.tw_c, self.tw_d = (z((e, n), wp.float64) for _ in range(4))
@@ -349,8 +354,23 @@ class RodSolver:
         e, n = self.num_envs, self.model.num_nodes
         if scene.walls is None:
             wp.launch(K.clear_contacts, dim=(e, n), inputs=[self.chain_info, self.ch_gap], device=self.model.device)
-        else:
-            scene.walls.query_chain(self, scene)
+            return
+        wp.launch(
+            K.query_walls,
+            dim=(e, n),
+            inputs=[
+                scene.walls.field,
+                self.chain_info,
+                scene.patient,
+                scene.scale,
+                self.ch_x,
+                self.ch_free,
+                self.ch_radius,
+                self.ch_gap,
+                self.ch_normal,
+            ],
+            device=self.model.device,
+        )
 
     def substep(self, state: RodState, control: RodControl, scene: RodScene, dt: float) -> None:
         md, cfg, e, n, dev = self.model, self.config, self.num_envs, self.model.num_nodes, self.model.device
@@ -390,6 +410,7 @@ class RodSolver:
                 self.ch_free,
                 self.ch_force0,
                 self.ch_fext,
+                wp.float64(0.0),
             ],
             device=dev,
         )
@@ -435,6 +456,7 @@ class RodSolver:
                     wp.float64(cfg.friction),
                     wp.float64(cfg.friction_speed_mm_s),
                     wp.float64(cfg.velocity_damping),
+                    wp.float64(cfg.max_node_step_mm),
                     md.edge_EA,
                     md.n_cath,
                     self.ch_x,
@@ -451,6 +473,7 @@ class RodSolver:
                     self.ch_fext,
                     self.band,
                     self.rhs,
+                    self.ch_fn,
                 ],
                 device=dev,
             )
@@ -462,8 +485,9 @@ class RodSolver:
                 self.chain_info,
                 md.n_cath,
                 dt64,
-                wp.float64(cfg.contact_stiffness),
+                wp.float64(cfg.max_penetration_mm),
                 wp.float64(cfg.max_speed_mm_s),
+                self.ch_fn,
                 self.ch_x,
                 self.ch_x0,
                 self.ch_free,
@@ -485,6 +509,3 @@ class RodSolver:
         self.feed_vel.zero_()
         self._place(state, scene)
 
-
-def rotation_limit_rad_s() -> float:
-    return math.pi
