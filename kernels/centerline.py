@@ -24,9 +24,19 @@ Formulation (the numpy reference is `envs.anatomy.pathfinder.Pathfinder`):
 
 Layout (struct of arrays, all patients concatenated): segments are grouped by vessel and
 vessels by patient; `patient_segment_offset[p]..[p+1]` are patient p's segments, and vessel
-indices are global. One thread handles one query; the brute-force loop over a patient's
-segments (a few thousand) is cheap next to the rod solver and needs no acceleration structure.
+indices are global. The snap is a brute-force scan of the patient's segments (a few thousand),
+split over `lanes` threads per query (each takes every lanes-th segment, so neighbouring threads
+read neighbouring segments): one launch over (query, lane) writes each lane's best segment, a
+second over queries reduces the lanes (ties go to the lower segment index, as a serial scan
+would) and finishes the arc position and the path length. Every environment step waits on
+these launches, so latency counts: on an H100, 32 lanes brought 4,096 queries over ten patients
+from 1.10 to 0.40 ms. What remains is mostly the serial climb of the tree in the second stage,
+which sums scaled segment lengths up to each attach point; per-environment tables of those sums,
+built at reset for the episode's scale, would remove it if it ever matters.
 """
+
+# Warp needs loop-carried kernel variables declared as float(...)/int(...), not bare literals.
+# ruff: noqa: UP018
 
 from __future__ import annotations
 
@@ -34,6 +44,10 @@ import numpy as np
 import warp as wp
 
 _BIG = wp.constant(1.0e30)
+#: Threads per query on CUDA. On an H100 with the ten shipped patients (~1,700 segments each), the
+#: fused snap + path length took 1.10 / 0.46 / 0.40 / 0.41 ms for 4,096 queries with 1 / 8 / 32 / 64
+#: lanes, and 1.20 / 0.87 / 0.86 / 0.89 ms for 65,536.
+DEFAULT_CUDA_LANES = 32
 
 
 @wp.func
@@ -63,39 +77,54 @@ def _arc_to_point(
 
 
 @wp.func
-def _project(
+def _segment_score(
     q: wp.vec3,
+    k: int,
     scale: wp.vec2,
-    first: int,
-    last: int,
     seg_start: wp.array(dtype=wp.vec3),
     seg_end: wp.array(dtype=wp.vec3),
     seg_radius_start: wp.array(dtype=float),
     seg_radius_end: wp.array(dtype=float),
-    seg_vessel: wp.array(dtype=wp.int32),
-    seg_index_in_vessel: wp.array(dtype=wp.int32),
 ):
-    """Snap q to the segment of [first, last) with the most negative round-cone score."""
+    """Round-cone score |q - c| - r(t) of segment k (scaled) and the axis parameter t of c."""
+    a = _scale_point(seg_start[k], scale)
+    ab = _scale_point(seg_end[k], scale) - a
+    t = wp.clamp(wp.dot(q - a, ab) / wp.dot(ab, ab), 0.0, 1.0)
+    radius = (seg_radius_start[k] + t * (seg_radius_end[k] - seg_radius_start[k])) * scale[0]
+    return wp.length(q - (a + t * ab)) - radius, t
+
+
+@wp.func
+def _finish_snap(
+    query: int,
+    lanes: int,
+    scale: wp.vec2,
+    lane_score: wp.array(dtype=float),
+    lane_segment: wp.array(dtype=wp.int32),
+    lane_t: wp.array(dtype=float),
+    seg_start: wp.array(dtype=wp.vec3),
+    seg_end: wp.array(dtype=wp.vec3),
+    seg_vessel: wp.array(dtype=wp.int32),
+    vessel_first_segment: wp.array(dtype=wp.int32),
+):
+    """Reduce a query's lanes to its best segment and return (vessel, scaled arc mm)."""
     best_score = float(_BIG)
-    best_vessel = int(-1)
-    best_arc = float(0.0)
-    running_arc = float(0.0)
-    for k in range(first, last):
-        if seg_index_in_vessel[k] == 0:
-            running_arc = float(0.0)
-        a = _scale_point(seg_start[k], scale)
-        ab = _scale_point(seg_end[k], scale) - a
-        length_sq = wp.dot(ab, ab)
-        t = wp.clamp(wp.dot(q - a, ab) / length_sq, 0.0, 1.0)
-        radius = (seg_radius_start[k] + t * (seg_radius_end[k] - seg_radius_start[k])) * scale[0]
-        score = wp.length(q - (a + t * ab)) - radius
-        seg_length = wp.sqrt(length_sq)
-        if score < best_score:
-            best_score = score
-            best_vessel = int(seg_vessel[k])
-            best_arc = running_arc + t * seg_length
-        running_arc += seg_length
-    return best_vessel, best_arc
+    best_segment = int(-1)
+    best_t = float(0.0)
+    for lane in range(lanes):
+        j = query * lanes + lane
+        k = int(lane_segment[j])
+        if k >= 0:
+            score = lane_score[j]
+            if score < best_score or (score == best_score and k < best_segment):
+                best_score = score
+                best_segment = k
+                best_t = lane_t[j]
+    vessel = int(seg_vessel[best_segment])
+    first = int(vessel_first_segment[vessel])
+    arc = _arc_to_point(seg_start, seg_end, first, best_segment - first, scale)
+    arc += best_t * _scaled_length(seg_end[best_segment] - seg_start[best_segment], scale)
+    return vessel, arc
 
 
 @wp.func
@@ -143,7 +172,7 @@ def _tree_path_length(
 
 
 @wp.kernel
-def project_points_kernel(
+def snap_lanes_kernel(
     points: wp.array(dtype=wp.vec3),
     patient: wp.array(dtype=wp.int32),
     scale: wp.array(dtype=wp.vec2),
@@ -152,24 +181,61 @@ def project_points_kernel(
     seg_end: wp.array(dtype=wp.vec3),
     seg_radius_start: wp.array(dtype=float),
     seg_radius_end: wp.array(dtype=float),
+    lane_score: wp.array(dtype=float),
+    lane_segment: wp.array(dtype=wp.int32),
+    lane_t: wp.array(dtype=float),
+):
+    """Stage 1, dim (queries, lanes): lane l scans segments first + l, first + l + lanes, ..."""
+    i, lane = wp.tid()
+    lanes = lane_score.shape[0] // points.shape[0]
+    p = patient[i]
+    s = scale[i]
+    q = points[i]
+    best_score = float(_BIG)
+    best_segment = int(-1)
+    best_t = float(0.0)
+    k = int(patient_segment_offset[p] + lane)
+    last = int(patient_segment_offset[p + 1])
+    while k < last:
+        score, t = _segment_score(q, k, s, seg_start, seg_end, seg_radius_start, seg_radius_end)
+        if score < best_score:
+            best_score = score
+            best_segment = k
+            best_t = t
+        k += lanes
+    j = i * lanes + lane
+    lane_score[j] = best_score
+    lane_segment[j] = best_segment
+    lane_t[j] = best_t
+
+
+@wp.kernel
+def finish_snap_kernel(
+    scale: wp.array(dtype=wp.vec2),
+    lane_score: wp.array(dtype=float),
+    lane_segment: wp.array(dtype=wp.int32),
+    lane_t: wp.array(dtype=float),
+    seg_start: wp.array(dtype=wp.vec3),
+    seg_end: wp.array(dtype=wp.vec3),
     seg_vessel: wp.array(dtype=wp.int32),
-    seg_index_in_vessel: wp.array(dtype=wp.int32),
+    vessel_first_segment: wp.array(dtype=wp.int32),
     vessel_out: wp.array(dtype=wp.int32),
     arc_out: wp.array(dtype=float),
 ):
+    """Stage 2 of a snap, dim (queries,): (vessel, arc) of each query."""
     i = wp.tid()
-    p = patient[i]
-    vessel, arc = _project(
-        points[i],
+    lanes = lane_score.shape[0] // vessel_out.shape[0]
+    vessel, arc = _finish_snap(
+        i,
+        lanes,
         scale[i],
-        patient_segment_offset[p],
-        patient_segment_offset[p + 1],
+        lane_score,
+        lane_segment,
+        lane_t,
         seg_start,
         seg_end,
-        seg_radius_start,
-        seg_radius_end,
         seg_vessel,
-        seg_index_in_vessel,
+        vessel_first_segment,
     )
     vessel_out[i] = vessel
     arc_out[i] = arc
@@ -209,19 +275,16 @@ def path_length_between_kernel(
 
 
 @wp.kernel
-def path_length_to_target_kernel(
-    points: wp.array(dtype=wp.vec3),
-    patient: wp.array(dtype=wp.int32),
+def finish_path_length_kernel(
     scale: wp.array(dtype=wp.vec2),
     target_vessel: wp.array(dtype=wp.int32),
     target_arc: wp.array(dtype=float),
-    patient_segment_offset: wp.array(dtype=wp.int32),
+    lane_score: wp.array(dtype=float),
+    lane_segment: wp.array(dtype=wp.int32),
+    lane_t: wp.array(dtype=float),
     seg_start: wp.array(dtype=wp.vec3),
     seg_end: wp.array(dtype=wp.vec3),
-    seg_radius_start: wp.array(dtype=float),
-    seg_radius_end: wp.array(dtype=float),
     seg_vessel: wp.array(dtype=wp.int32),
-    seg_index_in_vessel: wp.array(dtype=wp.int32),
     vessel_parent: wp.array(dtype=wp.int32),
     vessel_depth: wp.array(dtype=wp.int32),
     vessel_first_segment: wp.array(dtype=wp.int32),
@@ -231,20 +294,12 @@ def path_length_to_target_kernel(
     arc_out: wp.array(dtype=float),
     length_out: wp.array(dtype=float),
 ):
+    """Stage 2 of a snap plus the path length to each query's (already snapped) target."""
     i = wp.tid()
-    p = patient[i]
+    lanes = lane_score.shape[0] // vessel_out.shape[0]
     s = scale[i]
-    vessel, arc = _project(
-        points[i],
-        s,
-        patient_segment_offset[p],
-        patient_segment_offset[p + 1],
-        seg_start,
-        seg_end,
-        seg_radius_start,
-        seg_radius_end,
-        seg_vessel,
-        seg_index_in_vessel,
+    vessel, arc = _finish_snap(
+        i, lanes, s, lane_score, lane_segment, lane_t, seg_start, seg_end, seg_vessel, vessel_first_segment
     )
     vessel_out[i] = vessel
     arc_out[i] = arc
@@ -273,11 +328,15 @@ class CenterlineGraph:
     patient frame, `patient` (N,) int32, `scale` (N,) vec2 = (width, height).
 
     Segment arrays (S,): `seg_start`, `seg_end` (S, 3) mm, `seg_radius_start`, `seg_radius_end`
-    mm, `seg_vessel` (global vessel index), `seg_index_in_vessel` (0 for a vessel's first
-    segment). Vessel arrays (V,): `vessel_parent` (-1 for a root), `vessel_depth` (0 for a
-    root), `vessel_first_segment`, `vessel_attach_index` (index of the parent point the vessel
-    starts at), `vessel_junction_gap` (V, 3) mm (first point minus that parent point).
-    `patient_segment_offset` (P+1,) delimits each patient's segments.
+    mm, `seg_vessel` (global vessel index). Vessel arrays (V,): `vessel_parent` (-1 for a root),
+    `vessel_depth` (0 for a root), `vessel_first_segment`, `vessel_attach_index` (index of the
+    parent point the vessel starts at), `vessel_junction_gap` (V, 3) mm (first point minus that
+    parent point). `patient_segment_offset` (P+1,) delimits each patient's segments. `lanes` is
+    the number of threads that share one query's segment scan (default 1 on CPU, where threads
+    are few, and DEFAULT_CUDA_LANES on CUDA).
+
+    The per-lane scratch arrays are kept between calls of the same size, so a fixed-size loop
+    (one environment batch) allocates nothing after its first step and can be graph-captured.
     """
 
     def __init__(
@@ -288,16 +347,21 @@ class CenterlineGraph:
         seg_radius_start: np.ndarray,
         seg_radius_end: np.ndarray,
         seg_vessel: np.ndarray,
-        seg_index_in_vessel: np.ndarray,
         patient_segment_offset: np.ndarray,
         vessel_parent: np.ndarray,
         vessel_depth: np.ndarray,
         vessel_first_segment: np.ndarray,
         vessel_attach_index: np.ndarray,
         vessel_junction_gap: np.ndarray,
+        lanes: int | None = None,
         device: str | None = None,
     ) -> None:
         self.device = wp.get_device(device)
+        if lanes is None:
+            lanes = 1 if self.device.is_cpu else DEFAULT_CUDA_LANES
+        if isinstance(lanes, bool) or not isinstance(lanes, int) or lanes < 1:
+            raise ValueError(f"lanes must be a positive int, got {lanes!r}")
+        self.lanes = lanes
         self.num_patients = int(len(patient_segment_offset) - 1)
         self.num_vessels = int(len(vessel_parent))
         self.num_segments = int(len(seg_vessel))
@@ -310,24 +374,13 @@ class CenterlineGraph:
         self.seg_radius_start = put(np.asarray(seg_radius_start, np.float32), wp.float32)
         self.seg_radius_end = put(np.asarray(seg_radius_end, np.float32), wp.float32)
         self.seg_vessel = put(np.asarray(seg_vessel, np.int32), wp.int32)
-        self.seg_index_in_vessel = put(np.asarray(seg_index_in_vessel, np.int32), wp.int32)
         self.patient_segment_offset = put(np.asarray(patient_segment_offset, np.int32), wp.int32)
         self.vessel_parent = put(np.asarray(vessel_parent, np.int32), wp.int32)
         self.vessel_depth = put(np.asarray(vessel_depth, np.int32), wp.int32)
         self.vessel_first_segment = put(np.asarray(vessel_first_segment, np.int32), wp.int32)
         self.vessel_attach_index = put(np.asarray(vessel_attach_index, np.int32), wp.int32)
         self.vessel_junction_gap = put(np.asarray(vessel_junction_gap, np.float32), wp.vec3)
-
-    def _segment_inputs(self) -> list:
-        return [
-            self.patient_segment_offset,
-            self.seg_start,
-            self.seg_end,
-            self.seg_radius_start,
-            self.seg_radius_end,
-            self.seg_vessel,
-            self.seg_index_in_vessel,
-        ]
+        self._lane_buffers: tuple | None = None
 
     def _tree_inputs(self) -> list:
         return [
@@ -338,18 +391,50 @@ class CenterlineGraph:
             self.vessel_junction_gap,
         ]
 
+    def _scan(self, points, patient, scale) -> tuple:
+        """Stage 1 of a snap: each lane's best segment, in scratch arrays of shape (N * lanes,)."""
+        size = points.shape[0] * self.lanes
+        if self._lane_buffers is None or self._lane_buffers[0].shape[0] != size:
+            self._lane_buffers = (
+                wp.empty(size, dtype=wp.float32, device=self.device),
+                wp.empty(size, dtype=wp.int32, device=self.device),
+                wp.empty(size, dtype=wp.float32, device=self.device),
+            )
+        wp.launch(
+            snap_lanes_kernel,
+            dim=(points.shape[0], self.lanes),
+            inputs=[
+                points,
+                patient,
+                scale,
+                self.patient_segment_offset,
+                self.seg_start,
+                self.seg_end,
+                self.seg_radius_start,
+                self.seg_radius_end,
+            ],
+            outputs=list(self._lane_buffers),
+            device=self.device,
+        )
+        return self._lane_buffers
+
     def project(self, points, patient, scale, vessel_out, arc_out) -> None:
         """Snap each point to (global vessel index, scaled arc mm along that vessel)."""
+        if points.shape[0] == 0:
+            return
+        lanes = self._scan(points, patient, scale)
         wp.launch(
-            project_points_kernel,
+            finish_snap_kernel,
             dim=points.shape[0],
-            inputs=[points, patient, scale, *self._segment_inputs()],
+            inputs=[scale, *lanes, self.seg_start, self.seg_end, self.seg_vessel, self.vessel_first_segment],
             outputs=[vessel_out, arc_out],
             device=self.device,
         )
 
     def path_length_between(self, vessel_a, arc_a, vessel_b, arc_b, scale, length_out) -> None:
         """Path length (mm) between already snapped positions (vessel indices are global)."""
+        if vessel_a.shape[0] == 0:
+            return
         wp.launch(
             path_length_between_kernel,
             dim=vessel_a.shape[0],
@@ -370,17 +455,21 @@ class CenterlineGraph:
     def path_length_to_target(
         self, points, patient, scale, target_vessel, target_arc, vessel_out, arc_out, length_out
     ) -> None:
-        """Snap each point and measure its path length to its (already snapped) target, in one launch."""
+        """Snap each point and measure its path length to its (already snapped) target."""
+        if points.shape[0] == 0:
+            return
+        lanes = self._scan(points, patient, scale)
         wp.launch(
-            path_length_to_target_kernel,
+            finish_path_length_kernel,
             dim=points.shape[0],
             inputs=[
-                points,
-                patient,
                 scale,
                 target_vessel,
                 target_arc,
-                *self._segment_inputs(),
+                *lanes,
+                self.seg_start,
+                self.seg_end,
+                self.seg_vessel,
                 *self._tree_inputs(),
             ],
             outputs=[vessel_out, arc_out, length_out],

@@ -230,7 +230,8 @@ class Vasculature:
         for piece in pieces[1:]:
             if np.linalg.norm(route[-1][-1] - piece[0]) < 1e-9:
                 piece = piece[1:]
-            route.append(piece)
+            if len(piece):  # a one-point piece (child attached at index 0) may vanish entirely
+                route.append(piece)
         return np.concatenate(route)
 
     # ----------------------------------------------------------------- descriptors
@@ -255,8 +256,10 @@ class Vasculature:
         """Arch elevation: height of the BCT origin below the top of the arch, in LCCA diameters.
 
         The top of the arch is the highest point of its outer wall (max of z + r over the arch
-        centerline). The BCT origin is where the BCT centerline leaves the arch lumen. The LCCA
-        diameter is taken at its origin. Type I < 1, type II 1-2, type III > 2 (Madhwal 2008).
+        centerline). The BCT origin is where the BCT centerline leaves the arch lumen (the sphere
+        of the arch radius around the attach point), interpolated along the crossing segment so
+        the ratio does not depend on the point spacing. The LCCA diameter is taken at its origin.
+        Type I < 1, type II 1-2, type III > 2 (Madhwal 2008).
         """
         arch = self.vessels["aortic_arch"]
         bct = self.vessels["brachiocephalic_trunk"]
@@ -267,6 +270,13 @@ class Vasculature:
         outside = np.linalg.norm(bct.points_mm - center, axis=1) >= radius
         i = int(np.argmax(outside)) if outside.any() else len(bct.points_mm) - 1
         origin_z = float(bct.points_mm[i, 2])
+        if outside.any() and i > 0:
+            # Solve |a + t (b - a) - center| = radius for t in [0, 1] on the crossing segment.
+            a, b = bct.points_mm[i - 1] - center, bct.points_mm[i] - center
+            d = b - a
+            qa, qb, qc = float(d @ d), 2.0 * float(a @ d), float(a @ a) - radius * radius
+            t = (-qb + math.sqrt(max(qb * qb - 4.0 * qa * qc, 0.0))) / (2.0 * qa)
+            origin_z = float(center[2] + a[2] + min(max(t, 0.0), 1.0) * d[2])
         return (top - origin_z) / (2.0 * float(lcca.radii_mm[0]))
 
     def measured_arch_type(self) -> str:
@@ -299,7 +309,7 @@ class Vasculature:
         """Path length (N,) mm along the centerlines from each point to `target_mm`."""
         from envs.anatomy.pathfinder import Pathfinder
 
-        return Pathfinder(self).path_length(points_mm, target_mm)
+        return Pathfinder.for_vasculature(self).path_length(points_mm, target_mm)
 
     # ----------------------------------------------------------------- serialisation
     def to_dict(self) -> dict:
