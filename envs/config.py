@@ -1,0 +1,92 @@
+"""Settings of the navigation environment, with the paper's defaults, validated on construction."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields
+
+from envs.anatomy.patients import list_patients
+from envs.tasks import TASK_NAMES
+from kernels.rod_solver import RodSolverConfig
+
+TIP_DEVICES = ("guidewire", "leading")
+
+
+@dataclass(frozen=True)
+class RewardConfig:
+    """R = step + path * delta_path_length_mm + target * [reached] (the paper's Eq. 1)."""
+
+    step: float = -0.00015
+    path: float = -0.001
+    target: float = 1.0
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """Everything that defines an episode distribution. Defaults are the paper's settings.
+
+    Actions are normalised to [-1, 1] per dimension (values outside are clipped) and map to
+    `translation_limit_mm_s` and `rotation_limit_deg_s`; one action is held for 1 / control_hz s.
+    """
+
+    tasks: tuple[str, ...] = tuple(TASK_NAMES)
+    patients: tuple[str, ...] = field(default_factory=lambda: tuple(list_patients()))
+    max_steps: int = 200
+    control_hz: float = 7.5
+    translation_limit_mm_s: float = 40.0
+    rotation_limit_deg_s: float = 180.0
+    augment: bool = True
+    scale_range: tuple[float, float] = (0.7, 1.3)
+    lao_rao_deg: float = 0.0
+    cra_cau_deg: float = 0.0
+    tip_device: str = "guidewire"
+    catheter_lag_mm: float = 20.0
+    reward: RewardConfig = field(default_factory=RewardConfig)
+    rod: RodSolverConfig = field(default_factory=RodSolverConfig)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "tasks", tuple(self.tasks))
+        object.__setattr__(self, "patients", tuple(self.patients))
+        object.__setattr__(self, "scale_range", tuple(float(s) for s in self.scale_range))
+        if not self.tasks:
+            raise ValueError(f"tasks must name at least one of {', '.join(TASK_NAMES)}")
+        for task in self.tasks:
+            if task not in TASK_NAMES:
+                raise ValueError(f"unknown task {task!r}; valid tasks are {', '.join(TASK_NAMES)}")
+        valid_patients = list_patients()
+        if not self.patients:
+            raise ValueError("patients must name at least one patient")
+        for pid in self.patients:
+            if pid not in valid_patients:
+                raise ValueError(f"unknown patient {pid!r}; valid patients are {', '.join(valid_patients)}")
+        checks = [
+            ("max_steps", isinstance(self.max_steps, int) and self.max_steps >= 1, "an int >= 1"),
+            ("control_hz", self.control_hz > 0 and math.isfinite(self.control_hz), "> 0"),
+            ("translation_limit_mm_s", self.translation_limit_mm_s > 0, "> 0"),
+            ("rotation_limit_deg_s", self.rotation_limit_deg_s > 0, "> 0"),
+            ("catheter_lag_mm", self.catheter_lag_mm >= 0, ">= 0"),
+            ("tip_device", self.tip_device in TIP_DEVICES, f"one of {TIP_DEVICES}"),
+        ]
+        lo, hi = self.scale_range if len(self.scale_range) == 2 else (math.nan, math.nan)
+        checks.append(("scale_range", 0.5 <= lo <= hi <= 1.5, "a (low, high) pair within [0.5, 1.5]"))
+        for name, ok, valid in checks:
+            if not ok:
+                raise ValueError(f"EnvConfig.{name} = {getattr(self, name)!r} is invalid; must be {valid}")
+
+    @property
+    def dt(self) -> float:
+        return 1.0 / self.control_hz
+
+    @classmethod
+    def from_dict(cls, values: dict) -> EnvConfig:
+        """Build from plain values (e.g. a Hydra config), rejecting unknown keys by name."""
+        values = dict(values)
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise ValueError(f"unknown environment option(s) {unknown}; valid options are {sorted(known)}")
+        if isinstance(values.get("reward"), dict):
+            values["reward"] = RewardConfig(**values["reward"])
+        if isinstance(values.get("rod"), dict):
+            values["rod"] = RodSolverConfig(**values["rod"])
+        return cls(**values)

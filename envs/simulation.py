@@ -1,0 +1,212 @@
+"""The batched simulator behind the environment: patients, walls, centreline paths and the rods.
+
+`BatchSimulator` owns everything that lives in Warp arrays and exposes it as zero-copy torch
+views (`wp.to_torch`), so the TorchRL layer above works in torch only. It knows nothing of tasks,
+rewards or agents: it places devices along a route, steps them under velocity commands, and
+measures tips, tracking points, contact forces and path lengths.
+
+Augmentation follows `Vasculature.scaled`: x, y and radii scale by `width`, z by `height`, about
+the patient-frame origin. Each environment's rods live in its scaled frame; the walls and the
+pathfinder apply the scale inside their kernels, so changing scale costs nothing.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+import warp as wp
+
+from envs.anatomy.pathfinder import PathfinderBatch
+from envs.anatomy.sdf import build_sdf_field
+from envs.anatomy.vasculature import Vasculature
+from kernels.devices import DeviceSpec
+from kernels.rod_solver import CATHETER, WIRE, RodModel, RodScene, RodSolver, RodSolverConfig
+
+#: Tracking samples along each device, measured back from its tip (the paper: 3 points, 2 mm apart).
+TRACKING_OFFSETS_MM = (0.0, 2.0, 4.0)
+#: Contact force at the "tip" is the largest over the distal part of the guidewire.
+TIP_FORCE_LENGTH_MM = 5.0
+KG_MM_S2_TO_N = 1e-3
+
+
+def warp_device_for(device: torch.device | str) -> str:
+    device = torch.device(device)
+    if device.type == "cuda":
+        return f"cuda:{device.index or 0}"
+    if device.type != "cpu":
+        raise ValueError(f"device {device!s} is not supported; use 'cpu' or 'cuda[:N]'")
+    return "cpu"
+
+
+@dataclass(frozen=True)
+class EpisodeStart:
+    """Where one environment's devices start: patient, scale, route from the access, inserted lengths."""
+
+    patient: int
+    width: float
+    height: float
+    route_mm: np.ndarray  # (M, 3) unscaled route from the femoral access
+    catheter_inserted_mm: float
+    wire_inserted_mm: float
+
+
+class BatchSimulator:
+    """Steps E environments of coaxial devices inside their own (scaled) patients."""
+
+    def __init__(
+        self,
+        vasculatures: Sequence[Vasculature],
+        num_envs: int,
+        device: torch.device | str = "cpu",
+        rod_config: RodSolverConfig | None = None,
+        catheter: DeviceSpec | None = None,
+        wire: DeviceSpec | None = None,
+        scale_range: tuple[float, float] = (0.7, 1.3),
+        walls=None,
+    ) -> None:
+        self.torch_device = torch.device(device)
+        self.wp_device = warp_device_for(self.torch_device)
+        self.vasculatures = list(vasculatures)
+        self.num_envs = num_envs
+        self.scale_range = scale_range
+        self.walls = walls or build_sdf_field(
+            self.vasculatures, width_range=scale_range, height_range=scale_range, device=self.wp_device
+        )
+        self.paths = PathfinderBatch(self.vasculatures, device=self.wp_device)
+        self.model = RodModel(catheter, wire, device=self.wp_device)
+        self.solver = RodSolver(self.model, num_envs, rod_config)
+        self.state = self.solver.make_state()
+        self.control = self.solver.make_control()
+        e = num_envs
+        dev = self.wp_device
+        self.patient_wp = wp.zeros(e, dtype=wp.int32, device=dev)
+        self.scale_wp = wp.ones((e, 2), dtype=wp.float32, device=dev)
+        self.scale_vec_wp = wp.ones(e, dtype=wp.vec2, device=dev)
+        self.scene = RodScene(
+            insertion_point=wp.zeros(e, dtype=wp.vec3d, device=dev),
+            insertion_direction=wp.zeros(e, dtype=wp.vec3d, device=dev),
+            reference_normal=wp.zeros(e, dtype=wp.vec3d, device=dev),
+            walls=self.walls,
+            patient=self.patient_wp,
+            scale=self.scale_wp,
+        )
+        # Zero-copy torch views.
+        t = wp.to_torch
+        self.x = t(self.state.x)  # (E, nodes, 3) float64
+        self.contact_force = t(self.state.contact_force)  # (E, nodes) float32
+        self.inserted = t(self.state.inserted)  # (E, 2) float64
+        self.fault = t(self.state.fault)  # (E,) int32
+        self.translation = t(self.control.translation_mm_s)  # (E, 2) float64
+        self.rotation = t(self.control.rotation_rad_s)
+        self.patient = t(self.patient_wp)
+        self.scale = t(self.scale_wp)
+        self.scale_vec = t(self.scale_vec_wp)
+        self._tracking_index, self._tracking_weight = self._tracking_stencil()
+        s = self.model.node_s_np[self.model.device_slice(WIRE)]
+        tip_nodes = np.flatnonzero(self.model.wire.length_mm - s <= TIP_FORCE_LENGTH_MM) + self.model.n_cath
+        self._tip_force_nodes = torch.as_tensor(tip_nodes, device=self.torch_device)
+        self._path_out = [wp.zeros(e, dtype=dt, device=dev) for dt in (wp.int32, wp.float32, wp.float32)]
+        self.target_vessel = wp.zeros(e, dtype=wp.int32, device=dev)
+        self.target_arc = wp.zeros(e, dtype=wp.float32, device=dev)
+        self._tip32 = torch.zeros(e, 3, dtype=torch.float32, device=self.torch_device)
+        root_points = [v.vessels[v.root].points_mm for v in self.vasculatures]
+        self._access = np.array([p[0] for p in root_points])
+        self._access_dir = np.array([p[min(5, len(p) - 1)] - p[0] for p in root_points])
+
+    # ------------------------------------------------------------------------------ geometry helpers
+    def _tracking_stencil(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """Node pairs and weights that interpolate each device at TRACKING_OFFSETS_MM from its tip."""
+        index, weight = [], []
+        for dev in (CATHETER, WIRE):
+            sl = self.model.device_slice(dev)
+            s = self.model.node_s_np[sl]
+            length = self.model.lengths_np[dev]
+            for offset in TRACKING_OFFSETS_MM:
+                target = length - offset
+                j = int(np.clip(np.searchsorted(s, target) - 1, 0, len(s) - 2))
+                a = (target - s[j]) / (s[j + 1] - s[j])
+                index.append([sl.start + j, sl.start + j + 1])
+                weight.append([1.0 - a, a])
+        idx = torch.as_tensor(index, device=self.torch_device)  # (6, 2)
+        w = torch.as_tensor(weight, dtype=torch.float64, device=self.torch_device)
+        return idx, w
+
+    def tracking_points(self) -> torch.Tensor:
+        """(E, 2 devices, 3 points, 3) mm: each device's distal samples, tip first."""
+        pts = self.x[:, self._tracking_index]  # (E, 6, 2, 3)
+        pts = (pts * self._tracking_weight[None, :, :, None]).sum(dim=2)
+        return pts.view(self.num_envs, 2, len(TRACKING_OFFSETS_MM), 3)
+
+    def wire_tip(self) -> torch.Tensor:
+        return self.x[:, -1]
+
+    def tip_contact_force_n(self) -> torch.Tensor:
+        """(E,) largest wall force on the guidewire's distal TIP_FORCE_LENGTH_MM, newtons."""
+        return self.contact_force[:, self._tip_force_nodes].amax(dim=1) * KG_MM_S2_TO_N
+
+    def path_length_mm(self, points: torch.Tensor) -> torch.Tensor:
+        """(E,) centreline path length from each env's point (E, 3) to its target (set at reset)."""
+        self._tip32.copy_(points)
+        vessel, arc, length = self._path_out
+        self.paths.graph.path_length_to_target(
+            wp.from_torch(self._tip32, dtype=wp.vec3),
+            self.patient_wp,
+            self.scale_vec_wp,
+            self.target_vessel,
+            self.target_arc,
+            vessel,
+            arc,
+            length,
+        )
+        return wp.to_torch(length)
+
+    # ------------------------------------------------------------------------------ reset / step
+    def reset(self, env_ids: np.ndarray, starts: Sequence[EpisodeStart], targets_mm: np.ndarray) -> None:
+        """Place the devices of `env_ids` along their routes, and snap their (scaled) targets."""
+        env_ids = np.asarray(env_ids, dtype=np.int64)
+        if len(env_ids) == 0:
+            return
+        patient = np.array([s.patient for s in starts], dtype=np.int32)
+        scale = np.array([[s.width, s.height] for s in starts], dtype=np.float64)
+        lo, hi = self.scale_range
+        if np.any((scale < lo - 1e-9) | (scale > hi + 1e-9)):
+            raise ValueError(f"scales {scale.tolist()} outside the simulator's range [{lo}, {hi}]")
+        factors = np.stack([scale[:, 0], scale[:, 0], scale[:, 1]], axis=1)
+        routes = [s.route_mm * f for s, f in zip(starts, factors, strict=True)]
+        ids = torch.as_tensor(env_ids, device=self.torch_device)
+        self.patient[ids] = torch.as_tensor(patient, device=self.torch_device)
+        self.scale[ids] = torch.as_tensor(scale, dtype=torch.float32, device=self.torch_device)
+        self.scale_vec[ids] = torch.as_tensor(scale, dtype=torch.float32, device=self.torch_device)
+        access = self._access[patient] * factors
+        direction = self._access_dir[patient] * factors
+        direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+        helper = np.where(np.abs(direction[:, 2:3]) < 0.9, [[0.0, 0.0, 1.0]], [[1.0, 0.0, 0.0]])
+        normal = np.cross(direction, helper)
+        normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+        for arr, values in (
+            (self.scene.insertion_point, access),
+            (self.scene.insertion_direction, direction),
+            (self.scene.reference_normal, normal),
+        ):
+            view = wp.to_torch(arr)
+            view[ids] = torch.as_tensor(values, device=self.torch_device)
+        mask = np.zeros(self.num_envs, dtype=bool)
+        mask[env_ids] = True
+        order = np.argsort(env_ids)  # the solver takes routes in env order
+        inserted = np.array([[s.catheter_inserted_mm, s.wire_inserted_mm] for s in starts])
+        inserted = np.minimum(inserted, self.model.max_inserted_np)
+        self.solver.reset(self.state, self.scene, mask, [routes[k] for k in order], inserted[order])
+        # Targets are snapped once per episode.
+        tv, ta = self.paths.project(np.asarray(targets_mm), patient, scale)
+        tv_t, ta_t = wp.to_torch(self.target_vessel), wp.to_torch(self.target_arc)
+        tv_t[ids] = torch.as_tensor(tv, dtype=torch.int32, device=self.torch_device)
+        ta_t[ids] = torch.as_tensor(ta, dtype=torch.float32, device=self.torch_device)
+
+    def step(self, translation_mm_s: torch.Tensor, rotation_rad_s: torch.Tensor, dt: float) -> None:
+        """Advance every environment by `dt` seconds under (E, 2) proximal velocities."""
+        self.translation.copy_(translation_mm_s)
+        self.rotation.copy_(rotation_rad_s)
+        self.solver.step(self.state, self.control, self.scene, dt)

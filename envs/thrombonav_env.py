@@ -1,0 +1,324 @@
+"""`ThromboNavEnv`: batched mechanical-thrombectomy navigation as a TorchRL `EnvBase`.
+
+Every sub-environment has its own patient, task, augmentation scale, start and target, drawn per
+episode, and resets on its own (TorchRL's `_reset` mask). Quantities follow the paper
+(Robertshaw et al. 2025) and stEVE (Karstensen et al. 2024):
+
+Action (E, 4) in [-1, 1]: [catheter translation, catheter rotation, guidewire translation,
+guidewire rotation], scaled to +/-40 mm/s and +/-180 deg/s and held for one control step (1/7.5 s).
+Values outside [-1, 1] are clipped; NaN/Inf, a wrong shape or dtype raise `ValueError` naming the
+offending environments, before anything changes.
+
+Observation "observation" (E, 30) float32, all in the normalised image frame of
+`envs.fluoroscopy` (each episode's projected lumen box +10% -> [-1, 1]):
+  [0:12]  tracking: catheter then guidewire, 3 points 2 mm apart from each tip, (u, v) each;
+  [12:24] the same at the previous step;
+  [24:26] the target; [26:30] the previous action.
+"task_index" (E,) int64 names the task for multi-task agents. Extra keys for metrics and research,
+not meant as policy input: "tip_position_mm", "inserted_length_mm", "path_length_mm",
+"tip_contact_force_n", "patient_index", "norm_centre_mm", "norm_half_extent_mm" (to invert the
+normalisation), and the episode metrics "episode_*" (valid where done; zero elsewhere).
+
+Reward R = -0.00015 - 0.001 * delta_path_length_mm + 1 [target reached]. Terminated when the
+guidewire tip is within the target vessel's cross-section (distance to the target point <= the
+local lumen radius). Truncated at 200 steps or on a simulation fault (that environment alone).
+
+Path ratio is stEVE's: 1 - remaining / initial path length, over all episodes. The paper's Table 1
+words it as remaining / initial for unsuccessful episodes; its reported numbers (100% where every
+episode succeeded) match stEVE's definition, which we use.
+
+Episode draws are seeded per (seed, environment, episode number), so an environment's k-th
+episode is the same whatever the agent did before: two agents face identical episodes.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Bounded, Categorical, Composite, Unbounded
+from torchrl.envs import EnvBase
+
+from envs.anatomy import load_patient
+from envs.config import EnvConfig
+from envs.fluoroscopy import CArmView, normalisation_box, normalise
+from envs.simulation import BatchSimulator, EpisodeStart
+from envs.tasks import get_task
+
+OBS_DIM = 30
+ACTION_DIM = 4
+NUM_TASKS = 5
+
+EPISODE_KEYS = (
+    "episode_success",
+    "episode_procedure_time_s",
+    "episode_path_ratio",
+    "episode_trajectory_length_mm",
+    "episode_mean_tip_force_n",
+    "episode_peak_tip_force_n",
+    "episode_fault",
+    "episode_steps",
+)
+
+
+class ThromboNavEnv(EnvBase):
+    """Batched TorchRL environment; `ThromboNavEnv(batch_size=[E], device="cpu")` works as is."""
+
+    batch_locked = True
+
+    def __init__(
+        self,
+        batch_size=(16,),
+        device: str | torch.device = "cpu",
+        config: EnvConfig | None = None,
+        seed: int = 0,
+        simulator: BatchSimulator | None = None,
+        **config_overrides,
+    ) -> None:
+        if config is None:
+            config = EnvConfig(**config_overrides)
+        elif config_overrides:
+            raise ValueError(f"pass either config or keyword options, not both (got {sorted(config_overrides)})")
+        batch_size = torch.Size(batch_size if not isinstance(batch_size, int) else [batch_size])
+        if len(batch_size) != 1 or batch_size[0] < 1:
+            raise ValueError(f"batch_size must be [E] with E >= 1, got {list(batch_size)}")
+        super().__init__(device=torch.device(device), batch_size=batch_size)
+        self.config = config
+        self.num_envs = int(batch_size[0])
+        self.view = CArmView(config.lao_rao_deg, config.cra_cau_deg)
+        self.patients = [load_patient(p) for p in config.patients]
+        self.tasks = [get_task(t) for t in config.tasks]
+        for task in self.tasks:
+            for vasc in self.patients:
+                task.check(vasc)  # a task a patient cannot serve fails here, not mid-episode
+        self.sim = simulator or BatchSimulator(
+            self.patients, self.num_envs, self.device, config.rod, scale_range=config.scale_range
+        )
+        self._projected_lumen = [
+            np.concatenate([v.points_mm for v in vasc.vessels.values()]) for vasc in self.patients
+        ]
+        self._make_specs()
+        self._allocate()
+        self._set_seed(seed)
+
+    # ---------------------------------------------------------------------------------- specs
+    def _make_specs(self) -> None:
+        e, dev = self.num_envs, self.device
+        shape = (e,)
+        self.action_spec = Bounded(-1.0, 1.0, shape=(e, ACTION_DIM), dtype=torch.float32, device=dev)
+        f32 = torch.float32
+        self.observation_spec = Composite(
+            observation=Unbounded(shape=(e, OBS_DIM), dtype=f32, device=dev),
+            task_index=Categorical(NUM_TASKS, shape=shape, dtype=torch.int64, device=dev),
+            patient_index=Categorical(len(self.patients), shape=shape, dtype=torch.int64, device=dev),
+            tip_position_mm=Unbounded(shape=(e, 3), dtype=f32, device=dev),
+            inserted_length_mm=Unbounded(shape=(e, 2), dtype=f32, device=dev),
+            path_length_mm=Unbounded(shape=(e, 1), dtype=f32, device=dev),
+            tip_contact_force_n=Unbounded(shape=(e, 1), dtype=f32, device=dev),
+            norm_centre_mm=Unbounded(shape=(e, 2), dtype=f32, device=dev),
+            norm_half_extent_mm=Unbounded(shape=(e, 2), dtype=f32, device=dev),
+            **{key: Unbounded(shape=(e, 1), dtype=f32, device=dev) for key in EPISODE_KEYS},
+            shape=shape,
+            device=dev,
+        )
+        self.reward_spec = Unbounded(shape=(e, 1), dtype=f32, device=dev)
+        self.done_spec = Composite(
+            done=Categorical(2, shape=(e, 1), dtype=torch.bool, device=dev),
+            terminated=Categorical(2, shape=(e, 1), dtype=torch.bool, device=dev),
+            truncated=Categorical(2, shape=(e, 1), dtype=torch.bool, device=dev),
+            shape=shape,
+            device=dev,
+        )
+
+    def _allocate(self) -> None:
+        e, dev = self.num_envs, self.device
+
+        def z(*shape, dtype=torch.float32):
+            return torch.zeros(*shape, dtype=dtype, device=dev)
+
+        self.task_index = z(e, dtype=torch.int64)
+        self.patient_index = z(e, dtype=torch.int64)
+        self.target_mm = z(e, 3, dtype=torch.float64)
+        self.target_radius_mm = z(e, dtype=torch.float64)
+        self.norm_centre = z(e, 2)
+        self.norm_half = torch.ones(e, 2, device=dev)
+        self.prev_tracking = z(e, 12)
+        self.prev_action = z(e, ACTION_DIM)
+        self.path_length = z(e, dtype=torch.float64)
+        self.initial_path_length = z(e, dtype=torch.float64)
+        self.step_count = z(e, dtype=torch.int64)
+        self.trajectory_length = z(e, dtype=torch.float64)
+        self.force_sum = z(e, dtype=torch.float64)
+        self.force_peak = z(e, dtype=torch.float64)
+        self.prev_tip = z(e, 3, dtype=torch.float64)
+        self.episode_count = np.zeros(e, dtype=np.int64)
+        self.seed_value = 0
+
+    # ---------------------------------------------------------------------------------- seeding
+    def _set_seed(self, seed: int | None) -> int | None:
+        self.seed_value = int(seed) if seed is not None else 0
+        self.episode_count[:] = 0
+        return seed
+
+    def episode_rng(self, env_id: int) -> np.random.Generator:
+        """The generator of env `env_id`'s next episode: a function of (seed, env, episode number) only."""
+        return np.random.default_rng([self.seed_value, int(env_id), int(self.episode_count[env_id])])
+
+    # ---------------------------------------------------------------------------------- episodes
+    def _draw_episodes(self, env_ids: np.ndarray):
+        cfg = self.config
+        starts, targets_scaled, radii, tasks, patients, boxes = [], [], [], [], [], []
+        for env_id in env_ids:
+            rng = self.episode_rng(env_id)
+            self.episode_count[env_id] += 1
+            p = int(rng.integers(len(self.patients)))
+            task = self.tasks[int(rng.integers(len(self.tasks)))]
+            lo, hi = cfg.scale_range
+            width, height = (rng.uniform(lo, hi), rng.uniform(lo, hi)) if cfg.augment else (1.0, 1.0)
+            vasc = self.patients[p]
+            start = task.sample_start(vasc, rng)
+            target = task.sample_target(vasc, rng)
+            factors = np.array([width, width, height])
+            wire_in = start.route_length_mm * 1.0
+            route_scaled_len = float(np.linalg.norm(np.diff(start.route_mm * factors, axis=0), axis=1).sum())
+            wire_in = route_scaled_len
+            starts.append(
+                EpisodeStart(p, width, height, start.route_mm, max(0.0, wire_in - cfg.catheter_lag_mm), wire_in)
+            )
+            targets_scaled.append(target.point_mm * factors)
+            radii.append(target.radius_mm * width)
+            tasks.append(task.index)
+            patients.append(p)
+            boxes.append(normalisation_box(self.view.project_np(self._projected_lumen[p] * factors)))
+        return starts, np.array(targets_scaled), np.array(radii), tasks, patients, boxes
+
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        if tensordict is not None and "_reset" in tensordict.keys():
+            mask = tensordict.get("_reset").reshape(self.num_envs)
+            env_ids = torch.nonzero(mask).flatten().cpu().numpy()
+        else:
+            env_ids = np.arange(self.num_envs)
+        if len(env_ids):
+            self._reset_envs(env_ids)
+        return self._observe(reward=None, done=None)
+
+    def _reset_envs(self, env_ids: np.ndarray) -> None:
+        starts, targets, radii, tasks, patients, boxes = self._draw_episodes(env_ids)
+        self.sim.reset(env_ids, starts, targets)
+        ids = torch.as_tensor(env_ids, device=self.device)
+        dev = self.device
+        self.task_index[ids] = torch.as_tensor(tasks, device=dev)
+        self.patient_index[ids] = torch.as_tensor(patients, device=dev)
+        self.target_mm[ids] = torch.as_tensor(targets, dtype=torch.float64, device=dev)
+        self.target_radius_mm[ids] = torch.as_tensor(radii, dtype=torch.float64, device=dev)
+        self.norm_centre[ids] = torch.as_tensor(np.array([b[0] for b in boxes]), dtype=torch.float32, device=dev)
+        self.norm_half[ids] = torch.as_tensor(np.array([b[1] for b in boxes]), dtype=torch.float32, device=dev)
+        tip = self._tip()
+        length = self.sim.path_length_mm(tip).to(torch.float64)
+        self.path_length[ids] = length[ids]
+        self.initial_path_length[ids] = length[ids]
+        self.prev_tip[ids] = tip[ids]
+        self.prev_tracking[ids] = self._tracking()[ids]
+        for buf in (self.prev_action, self.step_count, self.trajectory_length, self.force_sum, self.force_peak):
+            buf[ids] = 0
+
+    # ---------------------------------------------------------------------------------- observation
+    def _tip(self) -> torch.Tensor:
+        if self.config.tip_device == "guidewire":
+            return self.sim.wire_tip().clone()
+        points = self.sim.tracking_points()[:, :, 0]  # (E, 2, 3) tips
+        wire_leads = self.sim.inserted[:, 1] >= self.sim.inserted[:, 0]
+        return torch.where(wire_leads[:, None], points[:, 1], points[:, 0])
+
+    def _tracking(self) -> torch.Tensor:
+        image = self.view.project(self.sim.tracking_points())  # (E, 2, 3, 2) mm
+        return normalise(image.float(), self.norm_centre, self.norm_half).reshape(self.num_envs, 12)
+
+    def _observe(self, reward, done, terminated=None, truncated=None, episode=None) -> TensorDict:
+        e, dev = self.num_envs, self.device
+        tracking = self._tracking()
+        target_img = normalise(self.view.project(self.target_mm).float(), self.norm_centre, self.norm_half)
+        obs = torch.cat([tracking, self.prev_tracking, target_img, self.prev_action], dim=1)
+        out = {
+            "observation": obs,
+            "task_index": self.task_index.clone(),
+            "patient_index": self.patient_index.clone(),
+            "tip_position_mm": self._tip().float(),
+            "inserted_length_mm": self.sim.inserted.float(),
+            "path_length_mm": self.path_length.float().unsqueeze(1),
+            "tip_contact_force_n": self.sim.tip_contact_force_n().float().unsqueeze(1),
+            "norm_centre_mm": self.norm_centre.clone(),
+            "norm_half_extent_mm": self.norm_half.clone(),
+        }
+        zeros = torch.zeros(e, 1, device=dev)
+        for key in EPISODE_KEYS:
+            out[key] = episode[key] if episode is not None else zeros
+        false = torch.zeros(e, 1, dtype=torch.bool, device=dev)
+        out["done"] = done if done is not None else false
+        out["terminated"] = terminated if terminated is not None else false
+        out["truncated"] = truncated if truncated is not None else false
+        if reward is not None:
+            out["reward"] = reward
+        return TensorDict(out, batch_size=self.batch_size, device=dev)
+
+    # ---------------------------------------------------------------------------------- step
+    def validate_action(self, action: torch.Tensor) -> torch.Tensor:
+        """Check shape, dtype and finiteness; returns the clipped action. Raises ValueError otherwise."""
+        if not isinstance(action, torch.Tensor):
+            raise ValueError(f"action must be a torch.Tensor, got {type(action).__name__}")
+        if action.shape != (self.num_envs, ACTION_DIM):
+            raise ValueError(f"action has shape {tuple(action.shape)}; expected ({self.num_envs}, {ACTION_DIM})")
+        if action.dtype != torch.float32:
+            raise ValueError(f"action has dtype {action.dtype}; expected torch.float32")
+        bad = ~torch.isfinite(action).all(dim=1)
+        if bad.any():
+            ids = torch.nonzero(bad).flatten().tolist()
+            raise ValueError(f"action is NaN or Inf in environment(s) {ids}; values must be finite in [-1, 1]")
+        return action.clamp(-1.0, 1.0)
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        cfg = self.config
+        action = self.validate_action(tensordict.get("action")).to(self.device)
+        a64 = action.to(torch.float64)
+        translation = a64[:, [0, 2]] * cfg.translation_limit_mm_s
+        rotation = a64[:, [1, 3]] * math.radians(cfg.rotation_limit_deg_s)
+        self.prev_tracking = self._tracking()
+        self.sim.step(translation, rotation, cfg.dt)
+        self.prev_action = action.clone()
+        self.step_count += 1
+        tip = self._tip()
+        length = self.sim.path_length_mm(tip).to(torch.float64)
+        delta = length - self.path_length
+        self.path_length = length
+        self.trajectory_length += torch.linalg.norm(tip - self.prev_tip, dim=1)
+        self.prev_tip = tip
+        force = self.sim.tip_contact_force_n().to(torch.float64)
+        self.force_sum += force
+        self.force_peak = torch.maximum(self.force_peak, force)
+        reached = torch.linalg.norm(tip - self.target_mm, dim=1) <= self.target_radius_mm
+        fault = self.sim.fault != 0
+        truncated = ((self.step_count >= cfg.max_steps) | fault) & ~reached
+        done = reached | truncated
+        reward = cfg.reward.step + cfg.reward.path * delta + cfg.reward.target * reached.to(torch.float64)
+        steps = self.step_count.to(torch.float64)
+        ratio = 1.0 - length / torch.clamp(self.initial_path_length, min=1e-6)
+        col = lambda v: (v.to(torch.float32) * done).unsqueeze(1)  # noqa: E731
+        episode = {
+            "episode_success": col(reached),
+            "episode_procedure_time_s": col(steps * cfg.dt * reached),
+            "episode_path_ratio": col(torch.where(reached, torch.ones_like(ratio), ratio)),
+            "episode_trajectory_length_mm": col(self.trajectory_length),
+            "episode_mean_tip_force_n": col(self.force_sum / steps.clamp(min=1)),
+            "episode_peak_tip_force_n": col(self.force_peak),
+            "episode_fault": col(fault),
+            "episode_steps": col(steps),
+        }
+        return self._observe(
+            reward=reward.float().unsqueeze(1),
+            done=done.unsqueeze(1),
+            terminated=reached.unsqueeze(1),
+            truncated=truncated.unsqueeze(1),
+            episode=episode,
+        )
