@@ -32,6 +32,21 @@ TIP_FORCE_LENGTH_MM = 5.0
 KG_MM_S2_TO_N = 1e-3
 
 
+_WALLS_CACHE: dict[tuple, object] = {}
+
+
+def walls_for(vasculatures: Sequence[Vasculature], scale_range: tuple[float, float], device: str):
+    """The SDF field of these patients, built once per process for each (patients, scales, device)."""
+    from envs.anatomy.sdf import vasculature_digest
+
+    key = (tuple(vasculature_digest(v) for v in vasculatures), tuple(scale_range), device)
+    if key not in _WALLS_CACHE:
+        _WALLS_CACHE[key] = build_sdf_field(
+            list(vasculatures), width_range=scale_range, height_range=scale_range, device=device
+        )
+    return _WALLS_CACHE[key]
+
+
 def warp_device_for(device: torch.device | str) -> str:
     device = torch.device(device)
     if device.type == "cuda":
@@ -72,9 +87,7 @@ class BatchSimulator:
         self.vasculatures = list(vasculatures)
         self.num_envs = num_envs
         self.scale_range = scale_range
-        self.walls = walls or build_sdf_field(
-            self.vasculatures, width_range=scale_range, height_range=scale_range, device=self.wp_device
-        )
+        self.walls = walls or walls_for(self.vasculatures, scale_range, self.wp_device)
         self.paths = PathfinderBatch(self.vasculatures, device=self.wp_device)
         self.model = RodModel(catheter, wire, device=self.wp_device)
         self.solver = RodSolver(self.model, num_envs, rod_config)

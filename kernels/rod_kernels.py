@@ -260,6 +260,7 @@ def place_kinematic_nodes(
     v: wp.array2d(dtype=wp.vec3d),
     phi: wp.array2d(dtype=wp.float64),
     force: wp.array2d(dtype=wp.float32),
+    node_class: wp.array2d(dtype=wp.int32),
 ):
     """Nodes in the sheath follow the insertion axis; guidewire nodes inside the catheter follow its centreline."""
     e, g = wp.tid()
@@ -273,8 +274,15 @@ def place_kinematic_nodes(
         v[e, g] = ins_dir[e] * feed_vel[e, dev]
         phi[e, g] = base_roll[e, dev]
         force[e, g] = wp.float32(0.0)
+        node_class[e, g] = 0
         return
-    if dev == 1 and chain_info[e, 2] > 0 and (g - n_cath) < chain_info[e, 6]:
+    slaved = dev == 1 and chain_info[e, 2] > 0 and (g - n_cath) < chain_info[e, 6]
+    was_slaved = node_class[e, g] == 1
+    node_class[e, g] = 2
+    if slaved:
+        node_class[e, g] = 1
+    # A wire node leaving the catheter tip starts on the catheter's tangent line, where it really is.
+    if slaved or (dev == 1 and was_slaved):
         oc = lengths[0] - inserted[e, 0]
         x[e, g] = catheter_point_at_depth(x, node_s, e, n_cath, oc, depth, ins_point[e], ins_dir[e])
         # Velocity of the catheter material at that depth (the wire's own sliding is along the axis).
@@ -666,7 +674,7 @@ def assemble_and_solve(
         rest = ch_len[e, p]
         k_axial = ea / rest
         d = ch_x[e, p + 1] - ch_x[e, p]
-        ln = wp.length(d)
+        ln = wp.max(wp.length(d), wp.float64(1e-9))
         t = d / ln
         f = t * (k_axial * (ln - rest))
         tt = wp.outer(t, t)
@@ -814,6 +822,7 @@ def place_along_route(
     v: wp.array2d(dtype=wp.vec3d),
     phi: wp.array2d(dtype=wp.float64),
     force: wp.array2d(dtype=wp.float32),
+    node_class: wp.array2d(dtype=wp.int32),
 ):
     """Lay every inserted node on the route polyline at its depth (straight past the route's end)."""
     e, g = wp.tid()
@@ -826,6 +835,7 @@ def place_along_route(
     v[e, g] = wp.vec3d(F0, F0, F0)
     phi[e, g] = F0
     force[e, g] = wp.float32(0.0)
+    node_class[e, g] = 2
     m = route_count[e]
     if depth <= F0 or m < 2:
         return

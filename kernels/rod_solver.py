@@ -158,6 +158,7 @@ class RodState:
     inserted: wp.array  # (E, 2) float64, inserted length per device, mm
     base_roll: wp.array  # (E, 2) float64, proximal rotation per device, rad
     fault: wp.array  # (E,) int32, 1 = diverged, reset me
+    node_class: wp.array  # (E, nodes) int32: 0 in the sheath, 1 wire inside the catheter, 2 free
 
     @property
     def num_envs(self) -> int:
@@ -236,6 +237,7 @@ class RodSolver:
             inserted=wp.zeros((e, 2), dtype=wp.float64, device=dev),
             base_roll=wp.zeros((e, 2), dtype=wp.float64, device=dev),
             fault=wp.zeros(e, dtype=wp.int32, device=dev),
+            node_class=wp.zeros((e, n), dtype=wp.int32, device=dev),
         )
 
     def make_control(self) -> RodControl:
@@ -313,6 +315,7 @@ class RodSolver:
                 state.v,
                 state.phi,
                 state.contact_force,
+                state.node_class,
             ],
             device=dev,
         )
@@ -346,6 +349,7 @@ class RodSolver:
                 state.v,
                 state.phi,
                 state.contact_force,
+                state.node_class,
             ],
             device=md.device,
         )

@@ -1,0 +1,899 @@
+"""Builds the Warp signed-distance field of `kernels.sdf` from `Vasculature` objects.
+
+The lumen is the union of round cones between consecutive centerline points (see
+`kernels.sdf` for the distance itself and why it is analytic). This module decides three
+things and stores them in flat arrays.
+
+1. Segments. Each vessel's polyline is simplified greedily. Runs of points are merged while
+   every dropped point's ball stays within `simplify_tolerance_mm` (centre offset plus radius
+   change) of the merged cone at the same arc length. The union-of-balls distance moves by at
+   most that much, about 1.3 times as much under the augmentation. Straight stretches of aorta
+   then cost one candidate instead of dozens.
+2. Blends. At each junction, every pair of branches is blended with a rolling-ball fillet of
+   radius `blend_factor` times the smaller branch radius: a child and its parent, or two
+   siblings leaving the same point. The exception is a pair that leaves the junction at
+   `STRAIGHT_JOINT_DEG` or more to each other. Those continue almost straight, and a hard min
+   is already exact for them. A rolling ball adds only about rho (1/cos(theta/2) - 1) at a joint
+   that turns by theta, so ordinary joints never bulge. A blend group is a branch's head (its
+   segments up to where its balls clear every partner's lumen by 2 rho, at most
+   `HEAD_CAP_RADII` times (parent + child radius) long) or a parent's head or body.
+3. Candidate lists. Each patient gets a sparse grid of cells in unscaled coordinates with a list
+   per (cell, aspect bin). Write gamma = height/width. In unscaled coordinates q, a segment's
+   scaled distance is w * d_gamma(q), with d_gamma(q) = min_t |M_gamma (q - c(t))| - r(t) and
+   M_gamma = diag(1, 1, gamma). d_gamma rises monotonically with gamma and is Lipschitz in q, so
+   over a cell of centre c and an aspect bin [g0, g1] each segment is bounded below by
+   d_g0(c) - rho_c(g0) and above by d_g1(c) + rho_c(g1), where rho_c is the stretched half
+   diagonal. A segment is kept for two reasons (the proof is in `_keep_mask`). It can be the
+   hard minimum within the band: its lower bound is at most min(U, band/w_min), where U is the
+   least upper bound in the cell. Or it can be the nearest segment of a blend group where that
+   group's blend differs from the hard min: its lower bound plus the partner group's lower bound
+   is below 2 rho.
+
+Sources: the lumen as a union of linearly interpolated balls is the implicit vessel model of
+Bloomenthal (1991, "Convolution surfaces") and Hong et al. (2020, "High-quality vessel modeling
+using implicit extrusion surfaces"). The rolling-ball blend follows Rossignac & Requicha (1984),
+and the conservative culling uses the Lipschitz bounds of sphere tracing (Hart 1996).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+from collections import OrderedDict
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from envs.anatomy.vasculature import Vasculature, Vessel, angle_between_deg
+from kernels.sdf import (
+    BLOCK_CELLS,
+    CELLS_PER_BLOCK,
+    NUM_SLOTS,
+    RIM_MAX_STEP,
+    RIM_STARTS,
+    RIM_STEPS,
+    RIM_TOLERANCE_MM,
+    SLOT_BITS,
+    SdfFieldData,
+    SignedDistanceField,
+    segment_cell_bounds,
+)
+
+#: The paper's augmentation: width and height each scaled by a factor in 0.7-1.3.
+DEFAULT_SCALE_RANGE = (0.7, 1.3)
+#: Beyond this distance outside the wall (scaled mm) the field returns +band.
+DEFAULT_BAND_MM = 5.0
+#: Grid cell edge (unscaled mm). Smaller cells give shorter lists and use more memory.
+DEFAULT_CELL_MM = 2.0
+#: Bins of height/width over its range; each has its own, tighter, candidate lists.
+DEFAULT_ASPECT_BINS = 4
+#: Rolling-ball fillet radius as a fraction of the smaller branch radius at a junction.
+DEFAULT_BLEND_FACTOR = 0.5
+#: Greedy centerline simplification tolerance (centre offset + radius change, mm).
+DEFAULT_SIMPLIFY_TOLERANCE_MM = 0.02
+#: Two branches leaving a junction at at least this angle continue each other almost straight:
+#: the hard min is exact there, so they are not blended.
+STRAIGHT_JOINT_DEG = 170.0
+#: A branch head is at most this many (parent + child radius) long.
+HEAD_CAP_RADII = 3.0
+#: Slack added to every bound, covering float32 rounding in the kernel (mm).
+_BOUND_SLACK_MM = 2e-3
+#: Bounded work per chunk of the list build: (block, segment) rows, 64 cells x bins each.
+_CHUNK_ROWS = 16384
+
+
+# --------------------------------------------------------------------------- numpy geometry
+def round_cone_distance_np(points, start, radius_start, end, radius_end) -> np.ndarray:
+    """Exact signed distance (float64) from points to round cones; all inputs broadcast.
+
+    The numpy twin of `kernels.sdf.round_cone_nearest_ball`, for builds and checks on the host.
+    """
+    p = np.asarray(points, dtype=np.float64)
+    a = np.asarray(start, dtype=np.float64)
+    b = np.asarray(end, dtype=np.float64)
+    ra = np.asarray(radius_start, dtype=np.float64)
+    rb = np.asarray(radius_end, dtype=np.float64)
+    axis = b - a
+    length = np.sqrt(np.sum(axis * axis, axis=-1))
+    safe_length = np.maximum(length, 1e-12)
+    slope = (ra - rb) / safe_length
+    pa = p - a
+    along = np.sum(pa * axis, axis=-1) / safe_length
+    across = np.sqrt(np.maximum(np.sum(pa * pa, axis=-1) - along * along, 0.0))
+    cone = np.abs(slope) < 1.0
+    cos = np.sqrt(np.maximum(1.0 - slope * slope, 1e-30))
+    t = np.clip(along - slope * across / cos, 0.0, length)
+    centre = a + axis * (t / safe_length)[..., None]
+    d_cone = np.linalg.norm(p - centre, axis=-1) - (ra - slope * t)
+    d_balls = np.minimum(np.linalg.norm(pa, axis=-1) - ra, np.linalg.norm(p - b, axis=-1) - rb)
+    return np.where(cone & (length > 1e-6), d_cone, d_balls)
+
+
+def vessel_distance_np(vessel: Vessel, points) -> np.ndarray:
+    """Signed distance (N,) from points to one vessel's lumen (hard min over its round cones)."""
+    p = np.asarray(points, dtype=np.float64)[:, None, :]
+    c, r = vessel.points_mm, vessel.radii_mm
+    return round_cone_distance_np(p, c[:-1], r[:-1], c[1:], r[1:]).min(axis=1)
+
+
+def simplify_polyline(points_mm: np.ndarray, radii_mm: np.ndarray, tolerance_mm: float) -> np.ndarray:
+    """Indices of the points kept by greedy merging within `tolerance_mm` (first and last kept).
+
+    A run i..j merges when each inner point's ball is within the tolerance (|centre offset| +
+    |radius change|) of the ball at the same arc length on the straight cone i-j. Deviations
+    between points are then bounded by those at the points, since both are piecewise linear.
+    """
+    n = len(points_mm)
+    if tolerance_mm <= 0.0 or n <= 2:
+        return np.arange(n)
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points_mm, axis=0), axis=1))])
+    keep = [0]
+    i = 0
+    while i < n - 1:
+        j = i + 1
+        while j + 1 < n and _run_deviation(points_mm, radii_mm, arc, i, j + 1) <= tolerance_mm:
+            j += 1
+        keep.append(j)
+        i = j
+    return np.asarray(keep)
+
+
+def _run_deviation(points, radii, arc, i: int, j: int) -> float:
+    frac = (arc[i + 1 : j] - arc[i]) / (arc[j] - arc[i])
+    centre = points[i] + (points[j] - points[i]) * frac[:, None]
+    radius = radii[i] + (radii[j] - radii[i]) * frac
+    deviation = np.linalg.norm(points[i + 1 : j] - centre, axis=1) + np.abs(radii[i + 1 : j] - radius)
+    return float(deviation.max())
+
+
+# --------------------------------------------------------------------------- primitives
+@dataclass(frozen=True)
+class LumenPrimitives:
+    """One patient's lumen as round cones (unscaled mm) plus the blends between them.
+
+    `segment_start`/`segment_end` (S, 4): (x, y, z, radius). `segment_vessel` (S,) indexes
+    `vessel_names`. `segment_group` (S,) indexes `group_names`, or is -1 for a segment in no
+    blend. `blend_groups` (B, 2) are group pairs joined by rolling-ball fillets of radius `blend_mm` (B,).
+    """
+
+    name: str
+    segment_start: np.ndarray
+    segment_end: np.ndarray
+    segment_vessel: np.ndarray
+    segment_group: np.ndarray
+    vessel_names: tuple[str, ...]
+    group_names: tuple[str, ...]
+    blend_groups: np.ndarray
+    blend_mm: np.ndarray
+
+    @property
+    def num_segments(self) -> int:
+        return len(self.segment_start)
+
+
+def _leaving_direction(vessel: Vessel, at_end: bool) -> np.ndarray:
+    """Unit tangent with which the vessel leaves its first (or last) point (over half a radius).
+
+    Local, so that a smoothly curving joint (the arch into the descending aorta) reads as the
+    straight continuation it is.
+    """
+    arc = vessel.arc_length_mm
+    radius = float(vessel.radii_mm[-1] if at_end else vessel.radii_mm[0])
+    reach = min(max(0.5 * radius, 1.0), 0.5 * float(arc[-1]))
+    if at_end:
+        target, _ = vessel.point_at(float(arc[-1]) - reach)
+        here = vessel.points_mm[-1]
+    else:
+        target, _ = vessel.point_at(reach)
+        here = vessel.points_mm[0]
+    direction = target - here
+    return direction / np.linalg.norm(direction)
+
+
+@dataclass
+class _Branch:
+    """A child vessel and what it blends with at its junction."""
+
+    name: str
+    partners: list[str]
+    blend_mm: float
+    cap_mm: float
+
+
+def _junction_blends(vasculature: Vasculature, blend_factor: float) -> tuple[list, dict[str, _Branch]]:
+    """Blend pairs (child, partner, width, kind) and, per blending child, its partners."""
+    pairs: list[tuple[str, str, float, str]] = []
+    branches: dict[str, _Branch] = {}
+    vessels = vasculature.vessels
+    start_dir = {name: _leaving_direction(v, at_end=False) for name, v in vessels.items()}
+
+    def add(child: str, partner: str, width: float, kind: str, cap: float) -> None:
+        pairs.append((child, partner, width, kind))
+        branch = branches.setdefault(child, _Branch(child, [], 0.0, cap))
+        branch.partners.append(partner)
+        branch.blend_mm = max(branch.blend_mm, width)
+        branch.cap_mm = max(branch.cap_mm, cap)
+
+    for child in vessels.values():
+        if child.parent is None:
+            continue
+        parent = vessels[child.parent]
+        k = vasculature.attach_index[child.name]
+        r_child, r_parent = float(child.radii_mm[0]), float(parent.radii_mm[k])
+        cap = HEAD_CAP_RADII * (r_parent + r_child)
+        continuation = False
+        if k in (0, len(parent.points_mm) - 1):
+            parent_dir = _leaving_direction(parent, at_end=k > 0)
+            continuation = angle_between_deg(parent_dir, start_dir[child.name]) >= STRAIGHT_JOINT_DEG
+        if not continuation:
+            add(child.name, parent.name, blend_factor * r_child, "parent", cap)
+    for parent in vessels.values():
+        kids = vasculature.children(parent.name)
+        for i, first in enumerate(kids):
+            for second in kids[i + 1 :]:
+                v1, v2 = vessels[first], vessels[second]
+                k = vasculature.attach_index[first]
+                gap = float(np.linalg.norm(v1.points_mm[0] - v2.points_mm[0]))
+                if gap > float(parent.radii_mm[k]):
+                    continue
+                if angle_between_deg(start_dir[first], start_dir[second]) >= STRAIGHT_JOINT_DEG:
+                    continue
+                width = blend_factor * min(float(v1.radii_mm[0]), float(v2.radii_mm[0]))
+                cap = HEAD_CAP_RADII * (float(parent.radii_mm[k]) + max(v1.radii_mm[0], v2.radii_mm[0]))
+                add(first, second, width, "sibling", cap)
+                add(second, first, width, "sibling", cap)
+    return pairs, branches
+
+
+def _head_end_index(vasculature: Vasculature, branch: _Branch) -> int:
+    """Last point of the branch head: where its ball clears all partners' lumens by 2 rho.
+
+    A rolling ball of radius rho touches both walls only where they are less than 2 rho apart.
+    """
+    vessel = vasculature.vessels[branch.name]
+    points, radii, arc = vessel.points_mm, vessel.radii_mm, vessel.arc_length_mm
+    clearance = np.full(len(points), np.inf)
+    for partner in branch.partners:
+        clearance = np.minimum(clearance, vessel_distance_np(vasculature.vessels[partner], points) - radii)
+    clear = (clearance >= 2.0 * branch.blend_mm) | (arc >= branch.cap_mm)
+    clear[0] = False
+    return int(np.argmax(clear)) if clear.any() else len(points) - 1
+
+
+def lumen_primitives(
+    vasculature: Vasculature,
+    *,
+    blend_factor: float = DEFAULT_BLEND_FACTOR,
+    simplify_tolerance_mm: float = DEFAULT_SIMPLIFY_TOLERANCE_MM,
+) -> LumenPrimitives:
+    """Round cones and junction blends of one patient (unscaled), ready for `build_field_data`."""
+    if not isinstance(vasculature, Vasculature):
+        raise TypeError(f"expected a Vasculature, got {type(vasculature).__name__}")
+    if not vasculature.vessels:
+        raise ValueError(f"{vasculature.source}: vasculature {vasculature.name!r} has no vessels")
+    if not (0.0 <= blend_factor <= 2.0):
+        raise ValueError(f"blend_factor {blend_factor!r} must be in [0, 2] (0 turns blending off)")
+    if not (0.0 <= simplify_tolerance_mm <= 0.1):
+        raise ValueError(f"simplify_tolerance_mm {simplify_tolerance_mm!r} must be in [0, 0.1] mm")
+
+    pairs, branches = _junction_blends(vasculature, blend_factor) if blend_factor > 0 else ([], {})
+    head_end = {name: _head_end_index(vasculature, b) for name, b in branches.items()}
+    parents_blended = {partner for _, partner, _, kind in pairs if kind == "parent"}
+
+    group_names: list[str] = []
+    group_index: dict[str, int] = {}
+
+    def group(name: str) -> int:
+        if name not in group_index:
+            group_index[name] = len(group_names)
+            group_names.append(name)
+        return group_index[name]
+
+    starts, ends, seg_vessel, seg_group = [], [], [], []
+    vessel_names = tuple(vasculature.vessels)
+    for vi, (name, vessel) in enumerate(vasculature.vessels.items()):
+        n = len(vessel.points_mm)
+        split = head_end.get(name, 0)
+        pieces = [(0, split, f"{name}:head" if name in branches else None)] if split > 0 else []
+        if split < n - 1:
+            pieces.append((split, n - 1, f"{name}:body" if name in parents_blended else None))
+        for lo, hi, group_name in pieces:
+            pts, rad = vessel.points_mm[lo : hi + 1], vessel.radii_mm[lo : hi + 1]
+            keep = simplify_polyline(pts, rad, simplify_tolerance_mm)
+            kept = np.column_stack([pts[keep], rad[keep]])
+            starts.append(kept[:-1])
+            ends.append(kept[1:])
+            seg_vessel.append(np.full(len(kept) - 1, vi))
+            g = group(group_name) if group_name is not None else -1
+            seg_group.append(np.full(len(kept) - 1, g))
+
+    blend_groups, blend_mm = [], []
+    for child, partner, width, kind in pairs:
+        child_group = group_index[f"{child}:head"]
+        if kind == "sibling":
+            if child < partner:  # each sibling pair once
+                blend_groups.append((child_group, group_index[f"{partner}:head"]))
+                blend_mm.append(width)
+            continue
+        for part in ("head", "body"):
+            partner_group = group_index.get(f"{partner}:{part}")
+            if partner_group is not None:
+                blend_groups.append((child_group, partner_group))
+                blend_mm.append(width)
+    return LumenPrimitives(
+        name=vasculature.name,
+        segment_start=np.concatenate(starts),
+        segment_end=np.concatenate(ends),
+        segment_vessel=np.concatenate(seg_vessel).astype(np.int32),
+        segment_group=np.concatenate(seg_group).astype(np.int32),
+        vessel_names=vessel_names,
+        group_names=tuple(group_names),
+        blend_groups=np.asarray(blend_groups, dtype=np.int32).reshape(-1, 2),
+        blend_mm=np.asarray(blend_mm, dtype=np.float64),
+    )
+
+
+def _segment_ball_np(start, end, points) -> tuple[np.ndarray, np.ndarray]:
+    """Per-point nearest ball (centre (M, 3), radius (M,)) of segments start/end (M, 4), scaled."""
+    a, b = start[:, :3], end[:, :3]
+    ra, rb = start[:, 3], end[:, 3]
+    axis = b - a
+    length = np.linalg.norm(axis, axis=1)
+    safe = np.maximum(length, 1e-12)
+    slope = (ra - rb) / safe
+    pa = points - a
+    along = np.sum(pa * axis, axis=1) / safe
+    across = np.sqrt(np.maximum(np.sum(pa * pa, axis=1) - along * along, 0.0))
+    cone = (np.abs(slope) < 1.0) & (length > 1e-6)
+    t = np.clip(along - slope * across / np.sqrt(np.maximum(1.0 - slope * slope, 1e-30)), 0.0, length)
+    centre = np.where(cone[:, None], a + axis * (t / safe)[:, None], a)
+    radius = np.where(cone, ra - slope * t, ra)
+    use_b = ~cone & (np.linalg.norm(points - b, axis=1) - rb < np.linalg.norm(pa, axis=1) - ra)
+    return np.where(use_b[:, None], b, centre), np.where(use_b, rb, radius)
+
+
+def _segment_distance_normal_np(start, end, points) -> tuple[np.ndarray, np.ndarray]:
+    """Per-point segment (start/end (M, 4) already scaled) distance (M,) and unit normal (M, 3)."""
+    centre, radius = _segment_ball_np(start, end, points)
+    delta = points - centre
+    norm = np.linalg.norm(delta, axis=1)
+    axis = end[:, :3] - start[:, :3]
+    side = np.cross(axis, [1.0, 0.0, 0.0])
+    weak = np.linalg.norm(side, axis=1) < 1e-6 * np.linalg.norm(axis, axis=1)
+    side[weak] = np.cross(axis[weak], [0.0, 1.0, 0.0])
+    side /= np.maximum(np.linalg.norm(side, axis=1), 1e-30)[:, None]
+    normal = np.where((norm > 1e-9)[:, None], delta / np.maximum(norm, 1e-30)[:, None], side)
+    return norm - radius, normal
+
+
+def _rim_descend_np(seg_a, seg_b, radius, x, start, max_step) -> tuple[np.ndarray, np.ndarray]:
+    """Numpy twin of `kernels.sdf._rim_descend`: rim points (M, 3) and converged flags (M,)."""
+    y = start.copy()
+    ok = np.ones(len(x), dtype=bool)
+    for step in range(RIM_STEPS + 2):
+        da, na = _segment_distance_normal_np(*seg_a, y)
+        db, nb = _segment_distance_normal_np(*seg_b, y)
+        c = np.sum(na * nb, axis=1)
+        det = 1.0 - c * c
+        good = det > 1e-4
+        ok &= good
+        det = np.where(good, det, 1.0)
+        ra, rb = radius - da, radius - db
+        move = na * ((ra - c * rb) / det)[:, None] + nb * ((rb - c * ra) / det)[:, None]
+        if step < RIM_STEPS:
+            length = np.linalg.norm(move, axis=1)
+            move *= np.minimum(1.0, max_step / np.maximum(length, 1e-30))[:, None]
+            moved = y + move
+            tangent = np.cross(na, nb) / np.sqrt(det)[:, None]
+            moved = moved + tangent * np.sum((x - moved) * tangent, axis=1)[:, None]
+        else:
+            moved = y + move
+        y = np.where(good[:, None], moved, y)
+    residual = np.abs(_segment_distance_normal_np(*seg_a, y)[0] - radius) + np.abs(
+        _segment_distance_normal_np(*seg_b, y)[0] - radius
+    )
+    return y, ok & (residual < RIM_TOLERANCE_MM * (1.0 + radius))
+
+
+def _fillet_rim_point_np(seg_a, seg_b, radius, x) -> tuple[np.ndarray, np.ndarray]:
+    """Numpy twin of `kernels.sdf._fillet_rim_point`: nearest rim points (M, 3) and found flags (M,)."""
+    centre_a, radius_a = _segment_ball_np(*seg_a, x)
+    centre_b, radius_b = _segment_ball_np(*seg_b, x)
+    max_step = RIM_MAX_STEP * (np.minimum(radius_a, radius_b) + radius)
+    radius_a, radius_b = radius_a + radius, radius_b + radius
+    axis = centre_b - centre_a
+    gap = np.linalg.norm(axis, axis=1)
+    crossing = (gap < radius_a + radius_b) & (gap > np.abs(radius_a - radius_b)) & (gap >= 1e-9)
+    safe = np.where(crossing, gap, 1.0)
+    e = axis / safe[:, None]
+    along = (safe * safe + radius_a * radius_a - radius_b * radius_b) / (2.0 * safe)
+    ring = np.sqrt(np.maximum(radius_a * radius_a - along * along, 0.0))
+    centre = centre_a + e * along[:, None]
+    v = x - centre
+    v = v - e * np.sum(v * e, axis=1)[:, None]
+    u = np.cross(e, [1.0, 0.0, 0.0])
+    weak = np.linalg.norm(u, axis=1) < 1e-3
+    u[weak] = np.cross(e[weak], [0.0, 1.0, 0.0])
+    u = np.where((np.linalg.norm(v, axis=1) > 1e-9)[:, None], v, u)
+    u /= np.linalg.norm(u, axis=1)[:, None]
+    w = np.cross(e, u)
+    best = x.copy()
+    best_distance = np.full(len(x), np.inf)
+    for k in range(RIM_STARTS):
+        angle = k * 2.0 * np.pi / RIM_STARTS
+        start = centre + (u * np.cos(angle) + w * np.sin(angle)) * ring[:, None]
+        point, converged = _rim_descend_np(seg_a, seg_b, radius, x, start, max_step)
+        distance = np.linalg.norm(point - x, axis=1)
+        better = crossing & converged & (distance < best_distance)
+        best[better], best_distance[better] = point[better], distance[better]
+    return best, np.isfinite(best_distance)
+
+
+def lumen_distance_np(
+    primitives: LumenPrimitives, points, scale: tuple[float, float] = (1.0, 1.0)
+) -> np.ndarray:
+    """Brute-force float64 field of `primitives` at (w, h) scale: every segment, no grid.
+
+    The host twin of `kernels.sdf.sdf_eval` (same hard min and rolling-ball blends, no culling,
+    no band clamp), O(points x segments); the reference the kernel's culling is checked against.
+    """
+    w, h = scale
+    factors = np.array([w, w, h, w])
+    start = primitives.segment_start * factors
+    end = primitives.segment_end * factors
+    p = np.asarray(points, dtype=np.float64)
+    d = round_cone_distance_np(p[:, None, :], start[:, :3], start[:, 3], end[:, :3], end[:, 3])
+    field = d.min(axis=1)
+    rows = np.arange(len(p))
+    groups = primitives.segment_group
+    for (ga, gb), width in zip(primitives.blend_groups, primitives.blend_mm, strict=True):
+        radius = width * w
+        in_a, in_b = np.flatnonzero(groups == ga), np.flatnonzero(groups == gb)
+        seg_a = in_a[np.argmin(d[:, in_a], axis=1)]
+        seg_b = in_b[np.argmin(d[:, in_b], axis=1)]
+        swap = d[rows, seg_b] < d[rows, seg_a]
+        near, far = np.where(swap, seg_b, seg_a), np.where(swap, seg_a, seg_b)
+        d_near, d_far = d[rows, near], d[rows, far]
+        todo = np.flatnonzero((d_near + d_far < 2.0 * radius) & (d_near < radius))
+        if not len(todo):
+            continue
+        x, sn, sf = p[todo], near[todo], far[todo]
+        _, normal = _segment_distance_normal_np(start[sn], end[sn], x)
+        foot = x + normal * (radius - d_near[todo])[:, None]
+        hidden = _segment_distance_normal_np(start[sf], end[sf], foot)[0] < radius - RIM_TOLERANCE_MM
+        todo, x, sn, sf = todo[hidden], x[hidden], sn[hidden], sf[hidden]
+        rim, converged = _fillet_rim_point_np((start[sn], end[sn]), (start[sf], end[sf]), radius, x)
+        value = radius - np.maximum(np.linalg.norm(rim - x, axis=1), radius - d_near[todo])
+        field[todo[converged]] = np.minimum(field[todo[converged]], value[converged])
+    return field
+
+
+# --------------------------------------------------------------------------- candidate lists
+def _check_range(name: str, value) -> tuple[float, float]:
+    try:
+        low, high = (float(v) for v in value)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"{name} must be a (low, high) pair, got {value!r}") from err
+    if not (0.0 < low <= high and math.isfinite(high)):
+        raise ValueError(f"{name} {value!r} must satisfy 0 < low <= high")
+    return low, high
+
+
+def _aspect_edges(width_range, height_range, bins: int) -> np.ndarray:
+    """Geometric bin edges of gamma = height/width over the reachable range."""
+    low = height_range[0] / width_range[1]
+    high = height_range[1] / width_range[0]
+    return low * (high / low) ** (np.arange(bins + 1) / bins)
+
+
+@dataclass
+class _PatientLists:
+    origin: np.ndarray
+    blocks: np.ndarray
+    block_table: np.ndarray
+    num_blocks: int
+    item_list: np.ndarray
+    item_value: np.ndarray
+    pair_list: np.ndarray
+    pair_slots: np.ndarray
+    pair_blend_mm: np.ndarray
+
+
+def _box_pairs(box_lo, box_hi, seg_index, origin, block_mm, blocks) -> np.ndarray:
+    """Linear block index * num_segments + segment of every block meeting each segment's box."""
+    lo = np.clip(np.floor((box_lo - origin) / block_mm).astype(np.int64), 0, blocks - 1)
+    hi = np.clip(np.floor((box_hi - origin) / block_mm).astype(np.int64), -1, blocks - 1)
+    span = np.maximum(hi - lo + 1, 0)
+    counts = np.prod(span, axis=1)
+    owner = np.repeat(np.arange(len(lo)), counts)
+    offset = np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
+    sx, sy = span[owner, 0], span[owner, 1]
+    ijk = lo[owner] + np.column_stack([offset % sx, (offset // sx) % sy, offset // (sx * sy)])
+    linear = (ijk[:, 2] * blocks[1] + ijk[:, 1]) * blocks[0] + ijk[:, 0]
+    return linear, seg_index[owner]
+
+
+def _patient_lists(
+    prim: LumenPrimitives, width_range, height_range, band_mm: float, cell_mm: float, bins: int, device
+) -> _PatientLists:
+    """Sparse grid and candidate lists of one patient (segment indices local to the patient)."""
+    edges = _aspect_edges(width_range, height_range, bins)
+    start, end = prim.segment_start, prim.segment_end
+    num_segments = len(start)
+    seg_radius = np.maximum(start[:, 3], end[:, 3])
+    band = band_mm / width_range[0]  # the band in units of d_gamma (scaled mm / width)
+    block_mm = cell_mm * BLOCK_CELLS
+    cell_radius = _stretched_half_diagonal(cell_mm, edges[-1])
+    stretch = np.array([1.0, 1.0, 1.0 / edges[0]])
+    axis_lo = np.minimum(start[:, :3], end[:, :3])
+    axis_hi = np.maximum(start[:, :3], end[:, :3])
+
+    # Boxes of the cell centres each segment can be kept at (see _keep_mask). Rule 1 reaches
+    # the band; rule 2 reaches 2 rho past the partner group, but only near that group.
+    extent = (seg_radius + band + cell_radius)[:, None] * stretch
+    boxes = [(axis_lo - extent, axis_hi + extent, np.arange(num_segments))]
+    for (ga, gb), radius in zip(prim.blend_groups, prim.blend_mm, strict=True):
+        for mine, other in ((ga, gb), (gb, ga)):
+            members = np.flatnonzero(prim.segment_group == mine)
+            partner = prim.segment_group == other
+            reach = 2.0 * radius + cell_radius
+            extra = (seg_radius[members] + reach + seg_radius[partner].max())[:, None] * stretch
+            near_lo = axis_lo[partner].min(axis=0) - (reach + 2.0 * seg_radius[partner].max()) * stretch
+            near_hi = axis_hi[partner].max(axis=0) + (reach + 2.0 * seg_radius[partner].max()) * stretch
+            lo = np.maximum(axis_lo[members] - extra, near_lo)
+            hi = np.minimum(axis_hi[members] + extra, near_hi)
+            boxes.append((lo, hi, members))
+    origin = np.floor(boxes[0][0].min(axis=0) / cell_mm) * cell_mm
+    blocks = np.maximum(np.ceil((boxes[0][1].max(axis=0) - origin) / block_mm).astype(np.int64), 1)
+    keys = np.unique(
+        np.concatenate(
+            [
+                linear * num_segments + seg
+                for linear, seg in (_box_pairs(lo, hi, s, origin, block_mm, blocks) for lo, hi, s in boxes)
+            ]
+        )
+    )
+    linear, seg = keys // num_segments, keys % num_segments
+
+    # Block-level cull first (a block's bounds are looser than any of its cells'), then cells.
+    block_ijk = np.column_stack(
+        [linear % blocks[0], (linear // blocks[0]) % blocks[1], linear // (blocks[0] * blocks[1])]
+    )
+    block_first = np.flatnonzero(np.diff(np.concatenate([[-1], linear])))
+    lower, upper = segment_cell_bounds(
+        start,
+        end,
+        seg,
+        origin + block_ijk * block_mm,
+        block_mm,
+        1,
+        edges,
+        _stretched_half_diagonal(block_mm, edges),
+        device,
+    )
+    keep = _keep_mask(prim, lower, upper, seg, block_first, band).any(axis=(1, 2))
+    linear, seg, block_ijk = linear[keep], seg[keep], block_ijk[keep]
+    block_linear, block_first = np.unique(linear, return_index=True)
+    block_end = np.append(block_first[1:], len(linear))
+
+    cell_radii = _stretched_half_diagonal(cell_mm, edges)
+    kept_block, kept_cell, kept_bin, kept_seg = [], [], [], []
+    b0 = 0
+    while b0 < len(block_first):
+        # Whole blocks per chunk, about _CHUNK_ROWS (block, segment) rows at a time.
+        b1 = max(int(np.searchsorted(block_end, block_first[b0] + _CHUNK_ROWS, side="right")), b0 + 1)
+        p0, p1 = block_first[b0], block_end[b1 - 1]
+        chunk_first = block_first[b0:b1] - p0
+        lower, upper = segment_cell_bounds(
+            start,
+            end,
+            seg[p0:p1],
+            origin + block_ijk[p0:p1] * block_mm,
+            cell_mm,
+            BLOCK_CELLS,
+            edges,
+            cell_radii,
+            device,
+        )
+        keep = _keep_mask(prim, lower, upper, seg[p0:p1], chunk_first, band)
+        pair_idx, cell_idx, bin_idx = np.nonzero(keep)
+        kept_block.append(b0 + np.searchsorted(chunk_first, pair_idx, side="right") - 1)
+        kept_cell.append(cell_idx)
+        kept_bin.append(bin_idx)
+        kept_seg.append(seg[p0:p1][pair_idx])
+        b0 = b1
+    block = np.concatenate(kept_block)
+    cell = np.concatenate(kept_cell)
+    aspect_bin = np.concatenate(kept_bin)
+    seg = np.concatenate(kept_seg)
+
+    # Drop blocks whose cells kept nothing; number the rest.
+    used, block = np.unique(block, return_inverse=True)
+    table = np.full(int(np.prod(blocks)), -1, dtype=np.int32)
+    table[block_linear[used]] = np.arange(len(used), dtype=np.int32)
+    list_key = (block * CELLS_PER_BLOCK + cell) * bins + aspect_bin
+
+    slot, pair_list, pair_slots, pair_blend = _blend_slots(prim, list_key, seg)
+    return _PatientLists(
+        origin=origin,
+        blocks=blocks,
+        block_table=table,
+        num_blocks=len(used),
+        item_list=list_key,
+        item_value=(seg.astype(np.int64) << SLOT_BITS) | slot,
+        pair_list=pair_list,
+        pair_slots=pair_slots,
+        pair_blend_mm=pair_blend,
+    )
+
+
+def _stretched_half_diagonal(edge_mm: float, gamma):
+    """Half diagonal of a cube of edge `edge_mm` after stretching z by gamma, plus float slack."""
+    return 0.5 * edge_mm * np.sqrt(2.0 + np.asarray(gamma) ** 2) + _BOUND_SLACK_MM
+
+
+def _keep_mask(prim: LumenPrimitives, lower, upper, seg, block_first, band) -> np.ndarray:
+    """(P, cells, bins) mask of the (segment, cell, aspect bin) entries a list must hold.
+
+    `lower`/`upper` (P, cells, bins) bound each row's segment `seg` (P,) over each cell and bin
+    (`kernels.sdf.segment_cell_bounds`); rows are sorted into blocks starting at `block_first`.
+    Bounds: for q in a cell and gamma in a bin [g0, g1], each segment obeys
+    lower_s = d_g0(c) - r(g0) <= d_gamma(q) <= d_g1(c) + r(g1) = upper_s. So the hard min F_h,
+    and the minimum g_G of a group G, are at most U = min_s upper_s and U_G = min_{s in G} upper_s.
+    Blend terms: a pair (A, B) of radius rho, with group minima a <= b, gives min(a, b) unless
+    a + b < 2 rho. Otherwise the foot of x on A's rho-offset, at distance rho - a, has
+    d_B >= b - (rho - a) >= rho by the Lipschitz bound, so it is not hidden.
+    Rule 1 (hard min): keep s if lower_s <= min(U, band). Wherever the field is within the band
+    and no blend wins, the hard argmin s* passes: lower_s* <= F_h <= U and F_h <= band.
+    Rule 2 (blends): keep s in group A if lower_s <= U_A (it can be A's minimum) and
+    lower_s + min_{s' in B} lower_s' < 2 rho. Wherever a blend differs from min(a, b), both
+    groups' nearest segments pass, since then d_sA + d_sB < 2 rho. Their group minima and the
+    blend are then exact. A blend that wins below F_h is exact whether or not s* passes.
+    Dropped entries can only raise terms: that matters nowhere, or where the result is clamped.
+    """
+    num_rows = len(seg)
+    block_of = np.repeat(np.arange(len(block_first)), np.diff(np.append(block_first, num_rows)))
+    least_upper = np.minimum.reduceat(upper, block_first, axis=0)
+    keep = lower <= np.minimum(least_upper[block_of], band) + _BOUND_SLACK_MM
+
+    groups = prim.segment_group[seg]
+    group_rows, group_lower, group_upper = {}, {}, {}
+    for g in np.unique(groups[groups >= 0]):
+        rows = np.flatnonzero(groups == g)
+        blocks_of_rows, first = np.unique(block_of[rows], return_index=True)
+        lowest = np.full((len(block_first),) + lower.shape[1:], np.inf, dtype=lower.dtype)
+        lowest[blocks_of_rows] = np.minimum.reduceat(lower[rows], first, axis=0)
+        least = np.full_like(lowest, np.inf)
+        least[blocks_of_rows] = np.minimum.reduceat(upper[rows], first, axis=0)
+        group_rows[int(g)], group_lower[int(g)], group_upper[int(g)] = rows, lowest, least
+    for (ga, gb), radius in zip(prim.blend_groups, prim.blend_mm, strict=True):
+        for mine, other in ((int(ga), int(gb)), (int(gb), int(ga))):
+            if mine not in group_rows or other not in group_rows:
+                continue
+            rows = group_rows[mine]
+            blocks_of_rows = block_of[rows]
+            can_be_min = lower[rows] <= group_upper[mine][blocks_of_rows] + _BOUND_SLACK_MM
+            can_blend = (
+                lower[rows] + group_lower[other][blocks_of_rows] < 2.0 * radius + 2.0 * _BOUND_SLACK_MM
+            )
+            keep[rows] |= can_be_min & can_blend
+    return keep
+
+
+def _blend_slots(prim: LumenPrimitives, list_key: np.ndarray, seg: np.ndarray):
+    """Per item its blend slot; per list the blend pairs among the groups it holds."""
+    num_groups = max(len(prim.group_names), 1)
+    group = prim.segment_group[seg].astype(np.int64)
+    slot = np.zeros(len(seg), dtype=np.int64)
+    blended = group >= 0
+    codes = np.unique(list_key[blended] * num_groups + group[blended])
+    code_list, code_group = codes // num_groups, codes % num_groups
+    rank = np.arange(len(codes)) - np.searchsorted(code_list, code_list, side="left")
+    code_slot = rank + 1
+    if len(codes) and code_slot.max() >= NUM_SLOTS:
+        worst = int(np.argmax(code_slot))
+        raise ValueError(
+            f"patient {prim.name!r}: a grid cell sees {int(code_slot[worst])} blend groups, more than the "
+            f"{NUM_SLOTS - 1} slots a list has; use a smaller cell_mm"
+        )
+    slot[blended] = code_slot[np.searchsorted(codes, list_key[blended] * num_groups + group[blended])]
+    pair_list, pair_slots, pair_blend = [], [], []
+    for (ga, gb), width in zip(prim.blend_groups, prim.blend_mm, strict=True):
+        lists_a = code_list[code_group == ga]
+        lists_b = code_list[code_group == gb]
+        common = np.intersect1d(lists_a, lists_b, assume_unique=True)
+        if not len(common):
+            continue
+        slot_a = code_slot[np.searchsorted(codes, common * num_groups + ga)]
+        slot_b = code_slot[np.searchsorted(codes, common * num_groups + gb)]
+        pair_list.append(common)
+        pair_slots.append(slot_a | (slot_b << SLOT_BITS))
+        pair_blend.append(np.full(len(common), width))
+    if pair_list:
+        return slot, np.concatenate(pair_list), np.concatenate(pair_slots), np.concatenate(pair_blend)
+    return slot, np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0)
+
+
+def build_field_data(
+    primitives: Sequence[LumenPrimitives],
+    *,
+    width_range=DEFAULT_SCALE_RANGE,
+    height_range=DEFAULT_SCALE_RANGE,
+    band_mm: float = DEFAULT_BAND_MM,
+    cell_mm: float = DEFAULT_CELL_MM,
+    aspect_bins: int = DEFAULT_ASPECT_BINS,
+    device=None,
+) -> SdfFieldData:
+    """Concatenate the segments, grids and candidate lists of several patients into one field.
+
+    `device` is the Warp device that evaluates the bounds of the list build.
+    """
+    if not primitives:
+        raise ValueError("build_field_data needs at least one patient")
+    width_range = _check_range("width_range", width_range)
+    height_range = _check_range("height_range", height_range)
+    if not (math.isfinite(band_mm) and band_mm > 0.0):
+        raise ValueError(f"band_mm {band_mm!r} must be > 0 mm")
+    if not (math.isfinite(cell_mm) and 0.1 <= cell_mm <= 50.0):
+        raise ValueError(f"cell_mm {cell_mm!r} must be in [0.1, 50] mm")
+    if not (isinstance(aspect_bins, int) and 1 <= aspect_bins <= 64):
+        raise ValueError(f"aspect_bins {aspect_bins!r} must be an int in [1, 64]")
+    if height_range[0] / width_range[1] == height_range[1] / width_range[0]:
+        aspect_bins = 1
+
+    per_patient = [
+        _patient_lists(p, width_range, height_range, band_mm, cell_mm, aspect_bins, device)
+        for p in primitives
+    ]
+    lists_per_block = CELLS_PER_BLOCK * aspect_bins
+    seg_offset = np.cumsum([0] + [p.num_segments for p in primitives])
+    block_offset = np.cumsum([0] + [p.num_blocks for p in per_patient])
+    table_offset = np.cumsum([0] + [len(p.block_table) for p in per_patient])
+    num_lists = int(block_offset[-1]) * lists_per_block
+
+    tables, item_list, item_value, pair_list, pair_slots, pair_blend = [], [], [], [], [], []
+    for i, lists in enumerate(per_patient):
+        tables.append(np.where(lists.block_table >= 0, lists.block_table + block_offset[i], -1))
+        item_list.append(lists.item_list + block_offset[i] * lists_per_block)
+        item_value.append(lists.item_value + (int(seg_offset[i]) << SLOT_BITS))
+        pair_list.append(lists.pair_list + block_offset[i] * lists_per_block)
+        pair_slots.append(lists.pair_slots)
+        pair_blend.append(lists.pair_blend_mm)
+    item_list, item_value = np.concatenate(item_list), np.concatenate(item_value)
+    order = np.lexsort((item_value, item_list))
+    pair_list = np.concatenate(pair_list)
+    pair_order = np.argsort(pair_list, kind="stable")
+
+    def starts(keys: np.ndarray) -> np.ndarray:
+        return np.concatenate([[0], np.cumsum(np.bincount(keys, minlength=num_lists))]).astype(np.int32)
+
+    data = SdfFieldData(
+        segment_start=np.concatenate([p.segment_start for p in primitives]),
+        segment_end=np.concatenate([p.segment_end for p in primitives]),
+        block_table=np.concatenate(tables).astype(np.int32),
+        patient_grid_origin=np.array([p.origin for p in per_patient]),
+        patient_grid_blocks=np.array([p.blocks for p in per_patient], dtype=np.int32),
+        patient_block_table_start=table_offset[:-1].astype(np.int32),
+        list_start=starts(item_list),
+        list_items=item_value[order].astype(np.int32),
+        list_pair_start=starts(pair_list),
+        pair_slots=np.concatenate(pair_slots)[pair_order].astype(np.int32),
+        pair_blend_mm=np.concatenate(pair_blend)[pair_order],
+        cell_mm=float(cell_mm),
+        band_mm=float(band_mm),
+        width_range=width_range,
+        height_range=height_range,
+        num_aspect_bins=aspect_bins,
+        patient_names=tuple(p.name for p in primitives),
+    )
+    data.validate()
+    return data
+
+
+def build_sdf_field(
+    vasculatures: Vasculature | Sequence[Vasculature],
+    *,
+    width_range=DEFAULT_SCALE_RANGE,
+    height_range=DEFAULT_SCALE_RANGE,
+    band_mm: float = DEFAULT_BAND_MM,
+    cell_mm: float = DEFAULT_CELL_MM,
+    aspect_bins: int = DEFAULT_ASPECT_BINS,
+    blend_factor: float = DEFAULT_BLEND_FACTOR,
+    simplify_tolerance_mm: float = DEFAULT_SIMPLIFY_TOLERANCE_MM,
+    device=None,
+) -> SignedDistanceField:
+    """One `SignedDistanceField` serving every given patient (patient i = the i-th vasculature)."""
+    if isinstance(vasculatures, Vasculature):
+        vasculatures = [vasculatures]
+    vasculatures = list(vasculatures)
+    if not vasculatures:
+        raise ValueError("build_sdf_field needs at least one vasculature")
+    primitives = [
+        lumen_primitives(v, blend_factor=blend_factor, simplify_tolerance_mm=simplify_tolerance_mm)
+        for v in vasculatures
+    ]
+    data = build_field_data(
+        primitives,
+        width_range=width_range,
+        height_range=height_range,
+        band_mm=band_mm,
+        cell_mm=cell_mm,
+        aspect_bins=aspect_bins,
+        device=device,
+    )
+    return SignedDistanceField(data, device=device)
+
+
+# --------------------------------------------------------------------------- convenience
+_FIELD_CACHE: OrderedDict[str, SignedDistanceField] = OrderedDict()
+_FIELD_CACHE_SIZE = 4
+
+
+def vasculature_digest(vasculature: Vasculature) -> str:
+    """Content hash of the geometry (names, parents, points, radii): equal lumens, equal digest."""
+    digest = hashlib.sha1()
+    for name, vessel in vasculature.vessels.items():
+        digest.update(f"{name}|{vessel.parent}|".encode())
+        digest.update(np.ascontiguousarray(vessel.points_mm, dtype=np.float64).tobytes())
+        digest.update(np.ascontiguousarray(vessel.radii_mm, dtype=np.float64).tobytes())
+    return digest.hexdigest()
+
+
+def cached_sdf_field(vasculature: Vasculature, device=None, **build_kwargs) -> SignedDistanceField:
+    """`build_sdf_field` for one patient, remembered for the last few (geometry, options) asked."""
+    key = f"{vasculature_digest(vasculature)}|{device}|{sorted(build_kwargs.items())}"
+    field = _FIELD_CACHE.get(key)
+    if field is None:
+        field = build_sdf_field(vasculature, device=device, **build_kwargs)
+        _FIELD_CACHE[key] = field
+        while len(_FIELD_CACHE) > _FIELD_CACHE_SIZE:
+            _FIELD_CACHE.popitem(last=False)
+    _FIELD_CACHE.move_to_end(key)
+    return field
+
+
+def signed_distance(
+    vasculature: Vasculature, points_mm, scale: tuple[float, float] = (1.0, 1.0), device=None
+) -> np.ndarray:
+    """Signed distance (N,) float64 mm to the lumen wall of `vasculature.scaled(*scale)`.
+
+    The points are in the scaled frame; the distance is negative inside and clamped to
+    +DEFAULT_BAND_MM beyond the band. The scale must lie in DEFAULT_SCALE_RANGE, the range the
+    cached field is built for.
+    """
+    points = np.asarray(points_mm, dtype=np.float64)
+    if points.ndim != 2 or points.shape[1] != 3:
+        raise ValueError(f"points_mm must have shape (N, 3), got {points.shape}")
+    field = cached_sdf_field(vasculature, device=device)
+    distance, _ = field.query(points, 0, scale)
+    return distance
+
+
+def candidate_counts(data: SdfFieldData, patient: int, points_mm, scale: tuple[float, float] = (1.0, 1.0)):
+    """Candidate-list length (N,) the kernel loops over at each point (host replica of its lookup).
+
+    For benchmarks and reports: how many round cones a query evaluates. 0 outside every block.
+    """
+    w, h = scale
+    q = np.asarray(points_mm, dtype=np.float64) / np.array([w, w, h])
+    origin = data.patient_grid_origin[patient]
+    blocks = data.patient_grid_blocks[patient]
+    cell = np.floor((q - origin) / data.cell_mm).astype(np.int64)
+    inside = np.all((cell >= 0) & (cell < blocks * BLOCK_CELLS), axis=1)
+    cell = np.where(inside[:, None], cell, 0)
+    block_ijk, local_ijk = cell // BLOCK_CELLS, cell % BLOCK_CELLS
+    table = data.patient_block_table_start[patient] + (
+        (block_ijk[:, 2] * blocks[1] + block_ijk[:, 1]) * blocks[0] + block_ijk[:, 0]
+    )
+    block = np.where(inside, data.block_table[table], -1)
+    local = (local_ijk[:, 2] * BLOCK_CELLS + local_ijk[:, 1]) * BLOCK_CELLS + local_ijk[:, 0]
+    low, high = data.aspect_range
+    if high > low:
+        aspect_bin = int(np.floor(math.log((h / w) / low) * data.num_aspect_bins / math.log(high / low)))
+    else:
+        aspect_bin = 0
+    aspect_bin = min(max(aspect_bin, 0), data.num_aspect_bins - 1)
+    lists = (np.maximum(block, 0) * CELLS_PER_BLOCK + local) * data.num_aspect_bins + aspect_bin
+    counts = np.diff(data.list_start)[lists]
+    return np.where(block >= 0, counts, 0)
