@@ -121,6 +121,7 @@ class BatchSimulator:
         s = self.model.node_s_np[self.model.device_slice(WIRE)]
         tip_nodes = np.flatnonzero(self.model.wire.length_mm - s <= TIP_FORCE_LENGTH_MM) + self.model.n_cath
         self._tip_force_nodes = torch.as_tensor(tip_nodes, device=self.torch_device)
+        self._node_radius = wp.to_torch(self.model.node_radius)[None, :]
         self._path_out = [wp.zeros(e, dtype=dt, device=dev) for dt in (wp.int32, wp.float32, wp.float32)]
         self.target_vessel = wp.zeros(e, dtype=wp.int32, device=dev)
         self.target_arc = wp.zeros(e, dtype=wp.float32, device=dev)
@@ -175,6 +176,20 @@ class BatchSimulator:
             length,
         )
         return wp.to_torch(length)
+
+    def wall_penetration_mm(self) -> torch.Tensor:
+        """(E,) deepest penetration (mm, > 0 = inside the wall) of any node that touches the walls.
+
+        Measured independently of the solver: the SDF at the final node positions minus the
+        device radius, over free nodes (not in the sheath, not the wire inside the catheter).
+        """
+        points = self.x.to(torch.float32).contiguous()
+        dist, _ = self.walls.query(
+            wp.from_torch(points, dtype=wp.vec3), self.patient_wp, self.scale_vec_wp, validate=False
+        )
+        pen = wp.to_torch(dist) + self._node_radius
+        free = wp.to_torch(self.state.node_class) == 2
+        return torch.where(free, pen, torch.full_like(pen, -1e9)).amax(dim=1)
 
     # ------------------------------------------------------------------------------ reset / step
     def reset(self, env_ids: np.ndarray, starts: Sequence[EpisodeStart], targets_mm: np.ndarray) -> None:

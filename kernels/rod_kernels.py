@@ -867,3 +867,39 @@ def query_walls(
     r = sdf_eval(field, patient[e], scale[e, 0], scale[e, 1], wp.vec3(wp.float32(q[0]), wp.float32(q[1]), wp.float32(q[2])))
     ch_gap[e, p] = -wp.float64(r[3]) - ch_radius[e, p]
     ch_normal[e, p] = wp.vec3d(wp.float64(r[0]), wp.float64(r[1]), wp.float64(r[2]))
+
+
+@wp.kernel
+def refine_projection(
+    field: SdfField,
+    chain_info: wp.array2d(dtype=wp.int32),
+    n_cath: int,
+    patient: wp.array(dtype=wp.int32),
+    scale: wp.array2d(dtype=wp.float32),
+    iterations: int,
+    max_penetration: wp.float64,
+    dt: wp.float64,
+    ch_free: wp.array2d(dtype=wp.int32),
+    ch_radius: wp.array2d(dtype=wp.float64),
+    ch_x0: wp.array2d(dtype=wp.vec3d),
+    fault: wp.array(dtype=wp.int32),
+    x: wp.array2d(dtype=wp.vec3d),
+    v: wp.array2d(dtype=wp.vec3d),
+):
+    """Repeat the wall projection on the final positions: one first-order step can fall short on
+    curved or blended walls, so re-query and project again until within `max_penetration`."""
+    e, p = wp.tid()
+    if p >= chain_info[e, 0] or ch_free[e, p] == 0 or fault[e] != 0:
+        return
+    g = chain_node(p, chain_info[e, 1], chain_info[e, 2], chain_info[e, 3], n_cath)
+    q = x[e, g]
+    moved = int(0)
+    for _ in range(iterations):
+        r = sdf_eval(field, patient[e], scale[e, 0], scale[e, 1], wp.vec3(wp.float32(q[0]), wp.float32(q[1]), wp.float32(q[2])))
+        gap = -wp.float64(r[3]) - ch_radius[e, p]
+        if gap < -max_penetration:
+            q = q + wp.vec3d(wp.float64(r[0]), wp.float64(r[1]), wp.float64(r[2])) * (gap + max_penetration * wp.float64(0.5))
+            moved = 1
+    if moved == 1:
+        x[e, g] = q
+        v[e, g] = (q - ch_x0[e, p]) / dt

@@ -504,6 +504,28 @@ class RodSolver:
             ],
             device=dev,
         )
+        if scene.walls is not None:
+            wp.launch(
+                K.refine_projection,
+                dim=(e, n),
+                inputs=[
+                    scene.walls.field,
+                    self.chain_info,
+                    md.n_cath,
+                    scene.patient,
+                    scene.scale,
+                    3,
+                    wp.float64(cfg.max_penetration_mm),
+                    dt64,
+                    self.ch_free,
+                    self.ch_radius,
+                    self.ch_x0,
+                    state.fault,
+                    state.x,
+                    state.v,
+                ],
+                device=dev,
+            )
 
     def step(self, state: RodState, control: RodControl, scene: RodScene, dt: float) -> None:
         """Advance by `dt` seconds (one environment step) in `config.substeps` sub-steps."""
