@@ -41,6 +41,9 @@ class EnvConfig:
     cra_cau_deg: float = 0.0
     tip_device: str = "guidewire"
     catheter_lag_mm: float = 20.0
+    #: If set, start and target are redrawn until their (unscaled) centreline path is at most this
+    #: long, mm: a curriculum/test option giving short episodes; None keeps the paper's draws.
+    max_start_target_path_mm: float | None = None
     reward: RewardConfig = field(default_factory=RewardConfig)
     rod: RodSolverConfig = field(default_factory=RodSolverConfig)
 
@@ -67,6 +70,14 @@ class EnvConfig:
             ("catheter_lag_mm", self.catheter_lag_mm >= 0, ">= 0"),
             ("tip_device", self.tip_device in TIP_DEVICES, f"one of {TIP_DEVICES}"),
         ]
+        limit = self.max_start_target_path_mm
+        checks.append(
+            (
+                "max_start_target_path_mm",
+                limit is None or (isinstance(limit, int | float) and math.isfinite(limit) and limit > 0),
+                "None or a finite number of mm > 0",
+            )
+        )
         lo, hi = self.scale_range if len(self.scale_range) == 2 else (math.nan, math.nan)
         checks.append(("scale_range", 0.5 <= lo <= hi <= 1.5, "a (low, high) pair within [0.5, 1.5]"))
         for name, ok, valid in checks:

@@ -42,6 +42,7 @@ from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from envs.anatomy import load_patient
+from envs.anatomy.pathfinder import Pathfinder
 from envs.config import EnvConfig
 from envs.fluoroscopy import CArmView, normalisation_box, normalise
 from envs.simulation import BatchSimulator, EpisodeStart
@@ -178,8 +179,7 @@ class ThromboNavEnv(EnvBase):
             lo, hi = cfg.scale_range
             width, height = (rng.uniform(lo, hi), rng.uniform(lo, hi)) if cfg.augment else (1.0, 1.0)
             vasc = self.patients[p]
-            start = task.sample_start(vasc, rng)
-            target = task.sample_target(vasc, rng)
+            start, target = self._draw_start_target(task, vasc, rng)
             factors = np.array([width, width, height])
             wire_in = start.route_length_mm * 1.0
             route_scaled_len = float(np.linalg.norm(np.diff(start.route_mm * factors, axis=0), axis=1).sum())
@@ -193,6 +193,28 @@ class ThromboNavEnv(EnvBase):
             patients.append(p)
             boxes.append(normalisation_box(self.view.project_np(self._projected_lumen[p] * factors)))
         return starts, np.array(targets_scaled), np.array(radii), tasks, patients, boxes
+
+    #: Redraws allowed for `EnvConfig.max_start_target_path_mm` before giving up with an error.
+    MAX_START_TARGET_DRAWS = 1000
+
+    def _draw_start_target(self, task, vasc, rng):
+        """A start and a target of `task`; redrawn while their path exceeds `max_start_target_path_mm`."""
+        limit = self.config.max_start_target_path_mm
+        for _ in range(self.MAX_START_TARGET_DRAWS):
+            start = task.sample_start(vasc, rng)
+            target = task.sample_target(vasc, rng)
+            if limit is None:
+                return start, target
+            finder = Pathfinder.for_vasculature(vasc)
+            path_mm = float(
+                finder.path_length_between(start.vessel, start.arc_mm, target.vessel, target.arc_mm)[0]
+            )
+            if path_mm <= limit:
+                return start, target
+        raise ValueError(
+            f"EnvConfig.max_start_target_path_mm = {limit} mm: no start/target pair of task {task.name} in "
+            f"patient {vasc.name} within it after {self.MAX_START_TARGET_DRAWS} draws; use a larger limit"
+        )
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         if tensordict is not None and "_reset" in tensordict.keys():

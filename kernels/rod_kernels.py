@@ -20,6 +20,8 @@ import warp as wp
 
 from kernels.sdf import SdfField, sdf_eval
 
+wp.set_module_options({"enable_backward": False})
+
 BAND = 8  # scalar half-bandwidth of the 3-DOF-per-node system: bending couples node i with i +/- 2
 F0 = wp.constant(wp.float64(0.0))
 F1 = wp.constant(wp.float64(1.0))
@@ -261,6 +263,7 @@ def place_kinematic_nodes(
     phi: wp.array2d(dtype=wp.float64),
     force: wp.array2d(dtype=wp.float32),
     node_class: wp.array2d(dtype=wp.int32),
+    wall_gap: wp.array2d(dtype=wp.float64),
 ):
     """Nodes in the sheath follow the insertion axis; guidewire nodes inside the catheter follow its centreline."""
     e, g = wp.tid()
@@ -275,6 +278,7 @@ def place_kinematic_nodes(
         phi[e, g] = base_roll[e, dev]
         force[e, g] = wp.float32(0.0)
         node_class[e, g] = 0
+        wall_gap[e, g] = wp.float64(1.0e6)
         return
     slaved = dev == 1 and chain_info[e, 2] > 0 and (g - n_cath) < chain_info[e, 6]
     was_slaved = node_class[e, g] == 1
@@ -291,6 +295,7 @@ def place_kinematic_nodes(
         a = wp.clamp((s - node_s[j]) / (node_s[j + 1] - node_s[j]), F0, F1)
         v[e, g] = v[e, j] * (F1 - a) + v[e, j + 1] * a
         force[e, g] = wp.float32(0.0)
+        wall_gap[e, g] = wp.float64(1.0e6)
 
 
 @wp.kernel
@@ -317,6 +322,10 @@ def gather_chain(
     ch_force0: wp.array2d(dtype=wp.float64),
     ch_fext: wp.array2d(dtype=wp.vec3d),
     predict_dt: wp.float64,
+    wall_gap: wp.array2d(dtype=wp.float64),
+    wall_normal: wp.array2d(dtype=wp.vec3d),
+    ch_gap: wp.array2d(dtype=wp.float64),
+    ch_normal: wp.array2d(dtype=wp.vec3d),
 ):
     e, p = wp.tid()
     n = chain_info[e, 0]
@@ -337,6 +346,8 @@ def gather_chain(
     ch_depth[e, p] = depth
     ch_force0[e, p] = wp.float64(force[e, g])
     ch_fext[e, p] = ext_force[e, g]
+    ch_gap[e, p] = wall_gap[e, g]  # the wall seen at the end of the last sub-step (same positions)
+    ch_normal[e, p] = wall_normal[e, g]
     free = int(1)
     if p < chain_info[e, 5]:
         free = 0
@@ -774,6 +785,9 @@ def finish_substep(
     x: wp.array2d(dtype=wp.vec3d),
     v: wp.array2d(dtype=wp.vec3d),
     force: wp.array2d(dtype=wp.float32),
+    ch_projected: wp.array2d(dtype=wp.int32),
+    wall_gap: wp.array2d(dtype=wp.float64),
+    wall_normal: wp.array2d(dtype=wp.vec3d),
 ):
     """Projection of excess penetration, velocities, contact forces and fault flags.
 
@@ -785,10 +799,12 @@ def finish_substep(
     g = chain_node(p, chain_info[e, 1], chain_info[e, 2], chain_info[e, 3], n_cath)
     q = ch_x[e, p]
     gap = ch_gap[e, p]
+    ch_projected[e, p] = 0
     if gap < -max_penetration:
         # Only the excess is removed: a resting contact keeps its small penalty depth, so it stays
         # active (and its normal force consistent) at the next linearisation.
         q = q + ch_normal[e, p] * (gap + max_penetration)
+        ch_projected[e, p] = 1
     vel = (q - ch_x0[e, p]) / dt
     speed = wp.length(vel)
     lost = gap < F0 and wp.length(ch_normal[e, p]) < wp.float64(0.5)  # outside every wall's reach
@@ -798,6 +814,8 @@ def finish_substep(
     x[e, g] = q
     v[e, g] = vel
     force[e, g] = wp.float32(ch_fn[e, p])
+    wall_gap[e, g] = wp.max(gap, -max_penetration)
+    wall_normal[e, g] = ch_normal[e, p]
 
 
 @wp.kernel
@@ -823,6 +841,7 @@ def place_along_route(
     phi: wp.array2d(dtype=wp.float64),
     force: wp.array2d(dtype=wp.float32),
     node_class: wp.array2d(dtype=wp.int32),
+    wall_gap: wp.array2d(dtype=wp.float64),
 ):
     """Lay every inserted node on the route polyline at its depth (straight past the route's end)."""
     e, g = wp.tid()
@@ -836,6 +855,7 @@ def place_along_route(
     phi[e, g] = F0
     force[e, g] = wp.float32(0.0)
     node_class[e, g] = 2
+    wall_gap[e, g] = wp.float64(1.0e6)
     m = route_count[e]
     if depth <= F0 or m < 2:
         return
@@ -882,6 +902,7 @@ def refine_projection(
     ch_free: wp.array2d(dtype=wp.int32),
     ch_radius: wp.array2d(dtype=wp.float64),
     ch_x0: wp.array2d(dtype=wp.vec3d),
+    ch_projected: wp.array2d(dtype=wp.int32),
     fault: wp.array(dtype=wp.int32),
     x: wp.array2d(dtype=wp.vec3d),
     v: wp.array2d(dtype=wp.vec3d),
@@ -889,7 +910,7 @@ def refine_projection(
     """Repeat the wall projection on the final positions: one first-order step can fall short on
     curved or blended walls, so re-query and project again until within `max_penetration`."""
     e, p = wp.tid()
-    if p >= chain_info[e, 0] or ch_free[e, p] == 0 or fault[e] != 0:
+    if p >= chain_info[e, 0] or ch_free[e, p] == 0 or fault[e] != 0 or ch_projected[e, p] == 0:
         return
     g = chain_node(p, chain_info[e, 1], chain_info[e, 2], chain_info[e, 3], n_cath)
     q = x[e, g]
@@ -900,6 +921,8 @@ def refine_projection(
         if gap < -max_penetration:
             q = q + wp.vec3d(wp.float64(r[0]), wp.float64(r[1]), wp.float64(r[2])) * (gap + max_penetration * wp.float64(0.5))
             moved = 1
+        else:
+            break
     if moved == 1:
         x[e, g] = q
         v[e, g] = (q - ch_x0[e, p]) / dt

@@ -159,6 +159,8 @@ class RodState:
     base_roll: wp.array  # (E, 2) float64, proximal rotation per device, rad
     fault: wp.array  # (E,) int32, 1 = diverged, reset me
     node_class: wp.array  # (E, nodes) int32: 0 in the sheath, 1 wire inside the catheter, 2 free
+    wall_gap: wp.array  # (E, nodes) float64, wall clearance at the last sub-step's end, mm
+    wall_normal: wp.array  # (E, nodes) vec3d, outward wall normal there
 
     @property
     def num_envs(self) -> int:
@@ -221,6 +223,7 @@ class RodSolver:
         self.ch_depth, self.ch_len, self.ch_mass = (z((e, n), wp.float64) for _ in range(3))
         self.ch_radius, self.ch_force0, self.ch_B, self.ch_gap, self.ch_fn = (z((e, n), wp.float64) for _ in range(5))
         self.ch_free = z((e, n), wp.int32)
+        self.ch_projected = z((e, n), wp.int32)
         self.ch_fext, self.ch_d1, self.ch_dtbar, self.ch_normal = (z((e, n), wp.vec3d) for _ in range(4))
         self.tw_grad, self.tw_hess, self.tw_c, self.tw_d = (z((e, n), wp.float64) for _ in range(4))
         self.band = z((e, 3 * n, K.BAND + 1), wp.float64)
@@ -238,6 +241,8 @@ class RodSolver:
             base_roll=wp.zeros((e, 2), dtype=wp.float64, device=dev),
             fault=wp.zeros(e, dtype=wp.int32, device=dev),
             node_class=wp.zeros((e, n), dtype=wp.int32, device=dev),
+            wall_gap=wp.full((e, n), 1.0e6, dtype=wp.float64, device=dev),
+            wall_normal=wp.zeros((e, n), dtype=wp.vec3d, device=dev),
         )
 
     def make_control(self) -> RodControl:
@@ -316,6 +321,7 @@ class RodSolver:
                 state.phi,
                 state.contact_force,
                 state.node_class,
+                state.wall_gap,
             ],
             device=dev,
         )
@@ -350,6 +356,7 @@ class RodSolver:
                 state.phi,
                 state.contact_force,
                 state.node_class,
+                state.wall_gap,
             ],
             device=md.device,
         )
@@ -415,6 +422,10 @@ class RodSolver:
                 self.ch_force0,
                 self.ch_fext,
                 wp.float64(0.0),
+                state.wall_gap,
+                state.wall_normal,
+                self.ch_gap,
+                self.ch_normal,
             ],
             device=dev,
         )
@@ -447,8 +458,9 @@ class RodSolver:
             ],
             device=dev,
         )
-        for _ in range(cfg.newton_iterations):
-            self._query_walls(scene)
+        for iteration in range(cfg.newton_iterations):
+            if iteration > 0 or scene.walls is None:
+                self._query_walls(scene)  # the first iteration reuses the walls seen at the last sub-step's end
             wp.launch(
                 K.assemble_and_solve,
                 dim=e,
@@ -501,6 +513,9 @@ class RodSolver:
                 state.x,
                 state.v,
                 state.contact_force,
+                self.ch_projected,
+                state.wall_gap,
+                state.wall_normal,
             ],
             device=dev,
         )
@@ -520,6 +535,7 @@ class RodSolver:
                     self.ch_free,
                     self.ch_radius,
                     self.ch_x0,
+                    self.ch_projected,
                     state.fault,
                     state.x,
                     state.v,

@@ -36,11 +36,13 @@ Gauss-Newton projections onto the rim, each followed by a slide along the rim's 
 x (`_fillet_rim_point`). The search starts from four points around the circle where the two
 offset nearest balls cross, because the rim is a closed curve with more than one local minimum.
 Since F < min(a, b) requires a + b < 2 rho, the rim search runs only for points within about one
-blend radius of a seam. At a near-straight joint the rolling ball
-adds almost nothing: 0.01 rho at an 18 degree continuation, which is why such joints can be
-blended too. Unlike a polynomial smooth minimum, which bulges every place where a = b, this
-fillet stays a Euclidean distance. Against a 0.15 mm marching-cubes mesh its p99 error is 0.003
-mm, where a smooth min of the same width measured 0.18 mm.
+blend radius of a seam. At a joint that turns by theta the rolling ball adds
+rho (1 / cos(theta / 2) - 1): 0.01 rho at an 18 degree continuation, so such joints can be
+blended without bulging. A polynomial smooth minimum (Quilez 2013) was tried first. It lowers
+the field wherever a = b, and its field is not Euclidean there. On the carotid Y of the tests,
+against a 0.15 mm marching-cubes mesh of each field's own zero set, the smooth min (width 0.75
+child radius) gave a p99 error of 0.18 mm within 2 mm of the wall; the rolling ball gives 0.003
+mm.
 
 Why analytic rather than baked (`wp.Volume`). The augmentation scales x, y and the radii by
 `width` and z by `height`. The scaled lumen is not an affine image of the unscaled one: its
@@ -49,7 +51,7 @@ The analytic form transforms the few candidate segments on the fly instead: S = 
 moves the endpoints and w scales the radii. That costs nothing per episode and is exact at
 every scale. It is also more accurate. A trilinear bake needs 0.25 mm voxels to reach about
 0.02 mm p99 near an ICA wall (shared/reference/ANATOMY.md), while the analytic form is exact up
-to float32 rounding.
+to float32 rounding and the builder's centerline simplification (0.02 mm by default).
 
 Acceleration. Each patient has a sparse uniform grid in unscaled coordinates: a dense table of
 blocks of 4^3 cells, where empty blocks are -1. Each (cell, aspect bin) has a CSR list of the
@@ -57,11 +59,11 @@ only segments that can decide the field there. Write gamma = height/width. The d
 d_scaled(S q) = w * d_gamma(q), where d_gamma is the distance with z stretched by gamma.
 d_gamma rises monotonically with gamma and is Lipschitz in q, so a list built for a range of
 gamma bounds every scale in that range. The kernel picks its list from the env's gamma. The lists
-are built by `envs.anatomy.sdf`, which proves them conservative: whenever the true field is
-within the band `band_mm` of the wall, the min over the list equals the min over all segments.
-Beyond the band, and outside every block, the result is clamped to +band_mm. The sign stays
-right because a point inside the lumen always lies in some segment on its list, even deep in
-the aorta.
+are built by `envs.anatomy.sdf`, which proves them conservative. Wherever the true field is
+below +band_mm, the field over the list (hard min and blends) equals the field over all segments.
+That includes every point inside the lumen, however deep. Beyond the band, and outside every
+block, the result is clamped to +band_mm. The sign is right everywhere: a point inside the lumen
+always has a segment containing it on its list, even in the middle of the aorta.
 
 Blend slots. Each list item packs a segment index with a 4-bit slot. Slot 0 means "hard min
 only". Slots 1 to 15 collect the minimum, and its segment, of one blend group (a branch head, or
@@ -674,7 +676,7 @@ class SignedDistanceField:
             if np.any(bad):
                 i = int(np.flatnonzero(bad)[0])
                 raise ValueError(
-                    f"{name} scale {arr[i, column]!r} (env {i}) is outside the range [{low}, {high}] "
+                    f"{name} scale {float(arr[i, column])!r} (env {i}) is outside the range [{low}, {high}] "
                     "this SDF field was built for"
                 )
         return arr

@@ -1,0 +1,105 @@
+"""Checkpoints that survive `kill -9`: "latest" (everything needed to resume) and "best" (by evaluation).
+
+Files are written through `envs.io_utils.atomic_write_bytes` (temporary file, fsync, rename), so
+a checkpoint file is either the previous one or the new one, never a torn mix. The replay buffer
+is large, so it lives beside the file, in a directory `replay_<env_steps>/` that is fully written
+before `latest.pt` names it; directories no longer named are removed only after the new
+`latest.pt` is in place. A run killed at any moment therefore resumes from a consistent pair.
+"""
+
+from __future__ import annotations
+
+import io
+import shutil
+from pathlib import Path
+from typing import Any
+
+import torch
+from torchrl.data import TensorDictReplayBuffer
+
+from envs.io_utils import atomic_write_bytes
+
+CHECKPOINT_VERSION = 1
+LATEST = "latest.pt"
+BEST = "best.pt"
+REPLAY_PREFIX = "replay_"
+
+
+class CheckpointError(RuntimeError):
+    """A checkpoint that is missing, unreadable, or of another format version."""
+
+
+def save_checkpoint(path: str | Path, payload: dict[str, Any]) -> None:
+    """torch.save `payload` (plus the format version) to `path` atomically."""
+    data = io.BytesIO()
+    torch.save({"checkpoint_version": CHECKPOINT_VERSION, **payload}, data)
+    atomic_write_bytes(Path(path), data.getvalue())
+
+
+def load_checkpoint(path: str | Path) -> dict[str, Any]:
+    """Load a checkpoint written by `save_checkpoint`; raises CheckpointError naming the problem."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"no checkpoint at {path}")
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=False)  # our own files: trusted
+    except Exception as err:  # torch raises several types for damaged files
+        raise CheckpointError(f"{path}: unreadable checkpoint ({err})") from err
+    version = payload.get("checkpoint_version") if isinstance(payload, dict) else None
+    if version != CHECKPOINT_VERSION:
+        raise CheckpointError(
+            f"{path}: checkpoint version {version!r}; this code reads version {CHECKPOINT_VERSION}"
+        )
+    return payload
+
+
+class CheckpointManager:
+    """`latest.pt` + its replay directory, and `best.pt`, under one directory."""
+
+    def __init__(self, directory: str | Path) -> None:
+        self.directory = Path(directory)
+        self.directory.mkdir(parents=True, exist_ok=True)
+
+    @property
+    def latest_path(self) -> Path:
+        return self.directory / LATEST
+
+    @property
+    def best_path(self) -> Path:
+        return self.directory / BEST
+
+    def has_latest(self) -> bool:
+        return self.latest_path.is_file()
+
+    def save_latest(
+        self, payload: dict[str, Any], buffer: TensorDictReplayBuffer | None, env_steps: int
+    ) -> None:
+        """Dump `buffer` to a fresh replay directory, then point `latest.pt` at it, then prune old ones."""
+        payload = dict(payload)
+        if buffer is not None:
+            name = f"{REPLAY_PREFIX}{int(env_steps):012d}"
+            target = self.directory / name
+            if target.exists():  # left by a run killed while writing it; never named by latest.pt
+                shutil.rmtree(target)
+            buffer.dumps(target)
+            payload["replay_dir"] = name
+        save_checkpoint(self.latest_path, payload)
+        keep = payload.get("replay_dir")
+        for old in self.directory.glob(f"{REPLAY_PREFIX}*"):
+            if old.name != keep and old.is_dir():
+                shutil.rmtree(old, ignore_errors=True)
+
+    def load_latest(self, buffer: TensorDictReplayBuffer | None) -> dict[str, Any]:
+        """The latest payload; fills `buffer` from its replay directory."""
+        payload = load_checkpoint(self.latest_path)
+        if buffer is not None and payload.get("replay_dir"):
+            replay_dir = self.directory / payload["replay_dir"]
+            if not replay_dir.is_dir():
+                raise CheckpointError(
+                    f"{self.latest_path} names replay directory {replay_dir}, which is missing"
+                )
+            buffer.loads(replay_dir)
+        return payload
+
+    def save_best(self, payload: dict[str, Any]) -> None:
+        save_checkpoint(self.best_path, payload)

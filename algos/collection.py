@@ -1,0 +1,72 @@
+"""Trajectory datasets from a trained agent (what `scripts/collect.py` runs).
+
+The paper (Robertshaw et al. 2025, "Training and evaluation") evaluates each single-task SAC
+agent for 250 episodes, records the trajectories, and seeds the replay buffers of the multi-task
+agents with them. Here a checkpoint's agent runs on fixed episodes and the transitions are saved
+with `algos.replay.save_trajectory_dataset` (version, dimensions, the producing config, checksums).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from algos.checkpoint import load_checkpoint
+from algos.evaluation import RandomPolicy, run_episodes, summarise
+from algos.registry import make_agent
+from algos.replay import SEGMENT_END_KEY, TRANSITION_KEYS, save_trajectory_dataset
+from algos.training import make_env
+from envs.config import EnvConfig
+from envs.thrombonav_env import ACTION_DIM, NUM_TASKS, OBS_DIM
+
+
+def collect_dataset(
+    checkpoint: str | Path,
+    out: str | Path,
+    episodes: int,
+    num_envs: int = 16,
+    seed: int = 2024,
+    explore: bool = False,
+    device: str = "cpu",
+    random_actions: bool = False,
+) -> dict[str, Any]:
+    """Run the checkpoint's agent (or random actions) for `episodes` episodes and write the dataset."""
+    payload = load_checkpoint(checkpoint)
+    agent = make_agent(
+        payload["algo"],
+        payload["algo_config"],
+        obs_dim=OBS_DIM,
+        action_dim=ACTION_DIM,
+        num_tasks=NUM_TASKS,
+        device=device,
+    )
+    agent.load_state_dict(payload["agent"])
+    env_config = EnvConfig.from_dict(payload["env_config"])
+    env = make_env(env_config, num_envs, device, seed, agent)
+    policy = RandomPolicy(ACTION_DIM, seed) if random_actions else agent.policy(explore=explore)
+    keys = [k for k in TRANSITION_KEYS if k != SEGMENT_END_KEY] + list(agent.recurrent_keys)
+    records, transitions = run_episodes(env, policy, episodes, seed, record_keys=keys)
+    config = {
+        "checkpoint": str(checkpoint),
+        "algo": payload["algo"],
+        "algo_config": payload["algo_config"],
+        "env_config": payload["env_config"],
+        "trained_env_steps": payload["counters"]["env_steps"],
+        "episodes": episodes,
+        "num_envs": num_envs,
+        "seed": seed,
+        "explore": explore,
+        "random_actions": random_actions,
+    }
+    save_trajectory_dataset(out, transitions, OBS_DIM, ACTION_DIM, NUM_TASKS, _jsonable(config))
+    return {"summary": summarise(records), "transitions": int(transitions.shape[0]), "out": str(out)}
+
+
+def _jsonable(value):
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, int | float | str | bool) or value is None:
+        return value
+    return str(value)

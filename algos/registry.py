@@ -1,0 +1,45 @@
+"""Algorithm name -> builder of an `Agent` (see `algos/agent.py`).
+
+A builder is `build(config: dict, *, obs_dim, action_dim, num_tasks, device) -> Agent`, where
+`config` is the `agent:` section of `configs/algo/<name>.yaml`. Builders are named by import path
+and imported on first use, so running one algorithm never imports another's code.
+"""
+
+from __future__ import annotations
+
+import importlib
+from collections.abc import Callable
+from typing import Any
+
+from algos.agent import Agent
+
+BUILDERS: dict[str, str] = {
+    "sac": "algos.sac.agent:build_sac",
+    "tdmpc2": "algos.tdmpc2.agent:build_tdmpc2_agent",
+}
+
+
+def available_algorithms() -> tuple[str, ...]:
+    return tuple(sorted(BUILDERS))
+
+
+def get_builder(name: str) -> Callable[..., Agent]:
+    """The builder registered under `name`; raises ValueError naming the valid names."""
+    if name not in BUILDERS:
+        raise ValueError(
+            f"unknown algorithm {name!r}; valid algorithms are {', '.join(available_algorithms())}"
+        )
+    module_name, _, attribute = BUILDERS[name].partition(":")
+    return getattr(importlib.import_module(module_name), attribute)
+
+
+def make_agent(
+    name: str, config: dict[str, Any], *, obs_dim: int, action_dim: int, num_tasks: int, device="cpu"
+) -> Agent:
+    """Build the agent of algorithm `name` from its config section."""
+    agent = get_builder(name)(
+        dict(config), obs_dim=obs_dim, action_dim=action_dim, num_tasks=num_tasks, device=device
+    )
+    if not isinstance(agent, Agent):
+        raise TypeError(f"builder of {name!r} returned {type(agent).__name__}, not an algos.agent.Agent")
+    return agent

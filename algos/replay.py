@@ -1,0 +1,295 @@
+"""Replay of sub-trajectories for recurrent agents, and trajectory datasets on disk.
+
+Online data from E batched environments is stored in a two-dimensional TorchRL storage
+([capacity / E rows of time, E columns], `LazyTensorStorage` in memory or `LazyMemmapStorage`
+memory-mapped on disk for up to 1e7 transitions), so each environment's steps stay contiguous
+across collector batches, and a `SliceSampler` draws sub-trajectories that never cross an
+episode end (R2D2-style sequence replay, Kapturowski et al. 2019). Samples come back as [B, T]
+(`output_layout="batch_time"`); episodes shorter than T are padded and flagged by
+("collector", "mask"). Ends are `("next", "done")` or `SEGMENT_END_KEY`, which marks a break in a
+column's data that is not an episode end (a resumed run, or a dataset cut into columns).
+
+Datasets (`save_trajectory_dataset` / `load_trajectory_dataset`) are TensorDict memory-mapped
+directories of whole episodes with a `meta.json` naming the format version, the dimensions, the
+producing config and a checksum of every stored file, so that a dataset made by an incompatible
+config, or a damaged one, is refused with a clear error.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import LazyMemmapStorage, LazyTensorStorage, SliceSampler, TensorDictReplayBuffer
+
+from envs.io_utils import atomic_write_text
+
+SEGMENT_END_KEY = "segment_end"
+STORAGE_KINDS = ("memory", "memmap")
+DATASET_VERSION = 1
+DATASET_META = "meta.json"
+DATASET_DATA = "data"
+
+#: The keys a transition keeps in replay (the environment's extras are for logging only).
+TRANSITION_KEYS: tuple = (
+    "observation",
+    "task_index",
+    "is_init",
+    "action",
+    SEGMENT_END_KEY,
+    ("next", "observation"),
+    ("next", "reward"),
+    ("next", "done"),
+    ("next", "terminated"),
+    ("next", "truncated"),
+)
+
+
+class DatasetError(ValueError):
+    """A trajectory dataset that is missing, damaged, or made by an incompatible configuration."""
+
+
+def make_replay_buffer(
+    capacity: int,
+    num_envs: int,
+    sequence_length: int,
+    batch_size: int,
+    storage: str = "memory",
+    scratch_dir: str | Path | None = None,
+    device: str | torch.device = "cpu",
+) -> TensorDictReplayBuffer:
+    """A buffer of `capacity` transitions from `num_envs` columns; `sample()` gives [batch_size, sequence_length]."""
+    checks = [
+        (
+            "capacity",
+            isinstance(capacity, int) and capacity >= num_envs * sequence_length,
+            f"an int >= num_envs * sequence_length = {num_envs * sequence_length}",
+        ),
+        ("capacity", capacity <= 10**8, "<= 1e8 transitions"),
+        ("num_envs", isinstance(num_envs, int) and num_envs >= 1, "an int >= 1"),
+        ("sequence_length", isinstance(sequence_length, int) and sequence_length >= 1, "an int >= 1"),
+        ("batch_size", isinstance(batch_size, int) and batch_size >= 1, "an int >= 1 (sub-trajectories)"),
+        ("storage", storage in STORAGE_KINDS, f"one of {STORAGE_KINDS}"),
+    ]
+    values = {
+        "capacity": capacity,
+        "num_envs": num_envs,
+        "sequence_length": sequence_length,
+        "batch_size": batch_size,
+        "storage": storage,
+    }
+    for name, ok, valid in checks:
+        if not ok:
+            raise ValueError(f"replay {name} = {values[name]!r} is invalid; must be {valid}")
+    rows = capacity // num_envs
+    if storage == "memmap":
+        if scratch_dir is None:
+            raise ValueError("replay storage 'memmap' needs a scratch_dir for its files")
+        store = LazyMemmapStorage(rows * num_envs, ndim=2, scratch_dir=str(scratch_dir), device=device)
+    else:
+        store = LazyTensorStorage(rows * num_envs, ndim=2, device=device)
+    sampler = SliceSampler(
+        slice_len=sequence_length,
+        end_keys=[("next", "done"), SEGMENT_END_KEY],
+        strict_length=False,
+        output_layout="batch_time",
+        init_key=None,  # keep the stored "is_init": it tells episode starts from slice starts
+        truncated_key=None,  # keep the environment's truncation flags
+    )
+    return TensorDictReplayBuffer(storage=store, sampler=sampler, batch_size=batch_size * sequence_length)
+
+
+def transitions_for_replay(batch: TensorDictBase, extra_keys: Sequence = ()) -> TensorDictBase:
+    """The replay keys of a collector batch [E, T] (+ `extra_keys`, e.g. recurrent state), with "segment_end"."""
+    out = batch.select(*(k for k in TRANSITION_KEYS if k != SEGMENT_END_KEY), *extra_keys)
+    out.set(SEGMENT_END_KEY, torch.zeros(*batch.shape, 1, dtype=torch.bool, device=batch.device))
+    return out
+
+
+def rows_written(buffer: TensorDictReplayBuffer) -> int:
+    """Time rows written so far (the storage's write cursor counts rows, not transitions)."""
+    return int(buffer.write_count)
+
+
+def mark_column_ends(buffer: TensorDictReplayBuffer) -> None:
+    """Mark the newest stored step of every column as a segment end.
+
+    A resumed run restarts its environments, so the episodes in progress when the checkpoint was
+    written stop there; without the mark, a sampled slice would join them to the new episodes.
+    """
+    if len(buffer) == 0:
+        return
+    storage = buffer.storage
+    rows = storage.shape[0]
+    last_row = (rows_written(buffer) - 1) % rows
+    storage._storage[SEGMENT_END_KEY][last_row] = True  # private: TorchRL has no public per-item write
+
+
+def sample_sequences(buffer: TensorDictReplayBuffer, sequence_length: int) -> TensorDictBase:
+    """One [B, T] batch; raises if the buffer is empty, naming what is needed."""
+    if len(buffer) == 0:
+        raise ValueError("the replay buffer is empty; collect (heat-up) steps before updating")
+    sample = buffer.sample()
+    if sample.ndim != 2:
+        sample = sample.reshape(-1, sequence_length)
+    return sample
+
+
+# ------------------------------------------------------------------------------------ datasets
+def _file_digest(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def _data_files(data_dir: Path) -> list[Path]:
+    return sorted(p for p in data_dir.rglob("*") if p.is_file())
+
+
+def save_trajectory_dataset(
+    path: str | Path,
+    episodes: TensorDictBase,
+    obs_dim: int,
+    action_dim: int,
+    num_tasks: int,
+    config: dict[str, Any],
+) -> Path:
+    """Write flat transitions [N] (whole episodes, contiguous, ending with ("next", "done")) as a dataset.
+
+    The data are memory-mapped under `path/data`; `path/meta.json` (written last, atomically) holds
+    the version, dimensions, episode count, the producing `config` and file checksums, so a
+    dataset whose meta is missing was not finished.
+    """
+    path = Path(path)
+    if (path / DATASET_META).exists():
+        raise DatasetError(f"{path}: a dataset already exists here; choose another path")
+    if episodes.ndim != 1:
+        raise DatasetError(f"episodes must be flat [N] transitions, got batch shape {list(episodes.shape)}")
+    done = episodes["next", "done"].reshape(-1)
+    if len(done) == 0 or not bool(done[-1]):
+        raise DatasetError("episodes must end with a done transition (whole episodes only)")
+    episodes = episodes.clone()
+    episodes.set(SEGMENT_END_KEY, done.clone().reshape(-1, 1))
+    data_dir = path / DATASET_DATA
+    episodes.memmap_(data_dir)
+    files = {str(p.relative_to(data_dir)): _file_digest(p) for p in _data_files(data_dir)}
+    meta = {
+        "format": "thrombonav-trajectories",
+        "version": DATASET_VERSION,
+        "obs_dim": int(obs_dim),
+        "action_dim": int(action_dim),
+        "num_tasks": int(num_tasks),
+        "num_transitions": int(episodes.shape[0]),
+        "num_episodes": int(done.sum()),
+        "keys": sorted(str(k) for k in episodes.keys(True, True)),
+        "config": config,
+        "sha256": files,
+    }
+    atomic_write_text(path / DATASET_META, json.dumps(meta, indent=2, sort_keys=True))
+    return path
+
+
+def load_trajectory_dataset(
+    path: str | Path,
+    expected_obs_dim: int,
+    expected_action_dim: int,
+    expected_num_tasks: int | None = None,
+    verify: bool = True,
+) -> tuple[TensorDictBase, dict[str, Any]]:
+    """Load (transitions [N], meta) of a dataset, refusing incompatible or damaged ones with `DatasetError`."""
+    path = Path(path)
+    meta_path = path / DATASET_META
+    if not meta_path.is_file():
+        raise DatasetError(
+            f"{path}: no {DATASET_META}; not a trajectory dataset, or its writing did not finish"
+        )
+    try:
+        meta = json.loads(meta_path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise DatasetError(f"{meta_path}: unreadable ({err})") from err
+    if meta.get("format") != "thrombonav-trajectories" or meta.get("version") != DATASET_VERSION:
+        raise DatasetError(
+            f"{meta_path}: format {meta.get('format')!r} version {meta.get('version')!r}; "
+            f"this code reads 'thrombonav-trajectories' version {DATASET_VERSION}"
+        )
+    expected = {
+        "obs_dim": expected_obs_dim,
+        "action_dim": expected_action_dim,
+        "num_tasks": expected_num_tasks,
+    }
+    for name, value in expected.items():
+        if value is not None and meta.get(name) != value:
+            raise DatasetError(
+                f"{path}: made with {name} = {meta.get(name)}, but this run needs {name} = {value} "
+                f"(dataset config: {json.dumps(meta.get('config'))[:300]})"
+            )
+    data_dir = path / DATASET_DATA
+    if verify:
+        stored = meta.get("sha256", {})
+        present = (
+            {str(p.relative_to(data_dir)) for p in _data_files(data_dir)} if data_dir.is_dir() else set()
+        )
+        missing = sorted(set(stored) - present)
+        if missing:
+            raise DatasetError(f"{path}: damaged dataset, missing file(s) {missing[:5]}")
+        for name, digest in stored.items():
+            if _file_digest(data_dir / name) != digest:
+                raise DatasetError(f"{path}: damaged dataset, checksum mismatch in {name}")
+    try:
+        data = TensorDict.load_memmap(data_dir)
+    except Exception as err:  # tensordict raises several types for a broken directory
+        raise DatasetError(f"{path}: damaged dataset, cannot load its data ({err})") from err
+    if data.shape != torch.Size([meta["num_transitions"]]):
+        raise DatasetError(
+            f"{path}: damaged dataset, {list(data.shape)} transitions but meta says {meta['num_transitions']}"
+        )
+    for key, width in (("observation", meta["obs_dim"]), ("action", meta["action_dim"])):
+        if data[key].shape[-1] != width:
+            raise DatasetError(
+                f"{path}: damaged dataset, {key} has width {data[key].shape[-1]}, meta says {width}"
+            )
+    return data, meta
+
+
+def add_trajectories(
+    buffer: TensorDictReplayBuffer, transitions: TensorDictBase, num_columns: int | None = None
+) -> int:
+    """Add dataset transitions [N] (episodes contiguous) to `buffer`; returns how many were added.
+
+    A 1-D storage takes them as they are. A 2-D storage of E = `num_columns` columns (the training
+    run's number of environments; taken from the storage once it holds data) gets the stream cut
+    into E contiguous chunks, each ending with a segment end, so no slice joins two chunks; the last
+    N mod E transitions are dropped. The dataset must carry every key the buffer stores.
+    """
+    if len(buffer) > 0:
+        stored_keys = set(buffer.storage[0].keys(True, True))
+        missing = sorted(str(k) for k in stored_keys - set(transitions.keys(True, True)))
+        if missing:
+            raise DatasetError(f"dataset lacks key(s) {missing} that the replay buffer stores")
+        transitions = transitions.select(*stored_keys)
+    storage = buffer.storage
+    if getattr(storage, "ndim", 1) == 1:
+        buffer.extend(transitions)
+        return int(transitions.shape[0])
+    if len(buffer) > 0:
+        num_columns = int(storage.shape[1])
+    if num_columns is None or num_columns < 1:
+        raise ValueError(f"num_columns = {num_columns!r}: a 2-D replay buffer needs its column count (>= 1)")
+    steps = transitions.shape[0] // num_columns
+    if steps == 0:
+        raise DatasetError(
+            f"dataset of {transitions.shape[0]} transitions is smaller than {num_columns} columns"
+        )
+    chunked = transitions[: steps * num_columns].reshape(num_columns, steps).clone()
+    if SEGMENT_END_KEY not in chunked.keys():
+        chunked.set(SEGMENT_END_KEY, chunked["next", "done"].clone())
+    chunked[SEGMENT_END_KEY][:, -1] = True
+    buffer.extend(chunked)
+    return int(steps * num_columns)

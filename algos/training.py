@@ -1,0 +1,427 @@
+"""The training loop, for any `Agent` (SAC, TD-MPC2, ...): env, collector, replay, updates, evaluation, logs.
+
+Reads top to bottom (CleanRL style): settings, environment, agent, replay buffer, then the loop of
+collect -> store -> update -> evaluate -> checkpoint -> log. The schedule follows the paper and
+stEVE (Robertshaw et al. 2025; Karstensen et al. 2024): random actions for `heatup_steps`, then
+the agent's stochastic policy with `updates_per_step` gradient updates per exploration step
+(stEVE: 1 per 20), deterministic evaluation on fixed episodes every `eval_every_steps` (paper:
+2.5e5 steps, 250 episodes), and "best"/"latest" checkpoints.
+
+An exploration step is one transition of one environment; with E batched environments one
+collector step makes E of them. Resuming (`resume=true`) restores the step counters, the agent
+and its optimisers, the replay buffer, every RNG and the environments' episode counters from
+`checkpoints/latest.pt`; episodes in progress at the checkpoint end there (their stored steps
+are kept, marked as a segment end) and the environments start their next episodes.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+import time
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from torchrl.collectors import Collector
+from torchrl.envs import Compose, InitTracker, TransformedEnv
+
+from algos.agent import Agent
+from algos.checkpoint import CheckpointManager
+from algos.evaluation import RandomPolicy, evaluate, flatten_metrics
+from algos.logging import RunLogger
+from algos.registry import make_agent
+from algos.replay import (
+    SEGMENT_END_KEY,
+    TRANSITION_KEYS,
+    add_trajectories,
+    load_trajectory_dataset,
+    make_replay_buffer,
+    mark_column_ends,
+    sample_sequences,
+    transitions_for_replay,
+)
+from envs.config import EnvConfig
+from envs.tasks import TASK_NAMES
+from envs.thrombonav_env import ACTION_DIM, NUM_TASKS, OBS_DIM, ThromboNavEnv
+
+
+# ------------------------------------------------------------------------------------------ settings
+@dataclass(frozen=True)
+class TrainSettings:
+    """The loop's knobs (Hydra: `training.*`, `replay.*`, and the algorithm's schedule keys)."""
+
+    total_steps: int
+    heatup_steps: int
+    updates_per_step: float
+    batch_size: int
+    steps_per_collect: int = 50
+    eval_every_steps: int = 250_000
+    eval_episodes: int = 250
+    eval_num_envs: int = 16
+    eval_seed: int = 1_000_003
+    checkpoint_every_steps: int = 250_000
+    log_every_steps: int = 10_000
+    replay_capacity: int = 1_000_000
+    replay_storage: str = "memory"
+    store_recurrent_state: bool = True
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        def int_at_least(low):
+            return lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= low
+
+        rules = {
+            "total_steps": (int_at_least(1), "an int >= 1"),
+            "heatup_steps": (int_at_least(0), "an int >= 0"),
+            "updates_per_step": (lambda v: isinstance(v, int | float) and 0 < v <= 64, "a number in (0, 64]"),
+            "batch_size": (int_at_least(1), "an int >= 1"),
+            "steps_per_collect": (int_at_least(1), "an int >= 1"),
+            "eval_every_steps": (int_at_least(1), "an int >= 1"),
+            "eval_episodes": (int_at_least(1), "an int >= 1"),
+            "eval_num_envs": (int_at_least(1), "an int >= 1"),
+            "eval_seed": (int_at_least(0), "an int >= 0"),
+            "checkpoint_every_steps": (int_at_least(1), "an int >= 1"),
+            "log_every_steps": (int_at_least(1), "an int >= 1"),
+            "replay_capacity": (lambda v: int_at_least(1)(v) and v <= 10**8, "an int in [1, 1e8]"),
+            "replay_storage": (lambda v: v in ("memory", "memmap"), "'memory' or 'memmap'"),
+            "store_recurrent_state": (lambda v: isinstance(v, bool), "true or false"),
+            "seed": (int_at_least(0), "an int >= 0"),
+        }
+        for name, (ok, valid) in rules.items():
+            if not ok(getattr(self, name)):
+                raise ValueError(
+                    f"training option {name} = {getattr(self, name)!r} is invalid; must be {valid}"
+                )
+
+
+@dataclass
+class Counters:
+    """Everything the loop counts; saved in checkpoints so a resumed run continues the same schedule."""
+
+    env_steps: int = 0
+    updates: int = 0
+    episodes: int = 0
+    pending_updates: float = 0.0
+    next_eval_step: int = 0
+    next_checkpoint_step: int = 0
+    next_log_step: int = 0
+    best_eval_success_rate: float = -1.0
+    best_eval_path_ratio: float = -math.inf
+
+
+def settings_from_config(cfg: dict[str, Any]) -> TrainSettings:
+    """Collect the loop's settings from a composed config (dict form), naming unknown keys."""
+    training, replay, algo = dict(cfg.get("training", {})), dict(cfg.get("replay", {})), cfg["algo"]
+    replay.pop("seed_from", None)
+    names = {f.name for f in fields(TrainSettings)}
+    renamed = {f"replay_{k}" if k in ("capacity", "storage") else k: v for k, v in replay.items()}
+    values = {**training, **renamed}
+    unknown = sorted(set(values) - names)
+    if unknown:
+        raise ValueError(f"unknown training/replay option(s) {unknown}; valid options are {sorted(names)}")
+    for key in ("heatup_steps", "updates_per_step", "batch_size"):
+        if key not in algo:
+            raise ValueError(
+                f"algo config {algo.get('name')!r} lacks {key!r} (the loop reads it from algo/*.yaml)"
+            )
+        values[key] = algo[key]
+    return TrainSettings(seed=int(cfg.get("seed", 0)), **values)
+
+
+def env_config_from_config(cfg: dict[str, Any]) -> EnvConfig:
+    """EnvConfig from `task` ("all" or one of A1..A3R) and the `env` group's options."""
+    task = cfg.get("task", "all")
+    if task != "all" and task not in TASK_NAMES:
+        raise ValueError(f"task = {task!r} is invalid; must be 'all' or one of {', '.join(TASK_NAMES)}")
+    options = dict(cfg["env"].get("options") or {})
+    patients = cfg["env"].get("patients", "all")
+    if patients != "all":
+        options["patients"] = tuple([patients] if isinstance(patients, str) else patients)
+    options["tasks"] = tuple(TASK_NAMES) if task == "all" else (task,)
+    return EnvConfig.from_dict(options)
+
+
+def compose_config(overrides: list[str], config_name: str = "config") -> dict[str, Any]:
+    """The Hydra config of `configs/` with `overrides`, as plain containers (for tests and tools).
+
+    `scripts/train.py` gets the same config from `@hydra.main`; outside it, pass `run_dir=...`.
+    """
+    from hydra import compose, initialize_config_dir
+    from omegaconf import OmegaConf
+
+    config_dir = str(Path(__file__).resolve().parents[1] / "configs")
+    with initialize_config_dir(config_dir=config_dir, version_base="1.3"):
+        cfg = compose(config_name=config_name, overrides=list(overrides))
+    return OmegaConf.to_container(cfg, resolve=True)
+
+
+# ------------------------------------------------------------------------------------------ pieces
+def make_env(env_config: EnvConfig, num_envs: int, device: str, seed: int, agent: Agent) -> TransformedEnv:
+    """The batched env with `InitTracker` (episode starts) and the agent's recurrent-state primer."""
+    if not isinstance(num_envs, int) or num_envs < 1:
+        raise ValueError(f"env.num_envs = {num_envs!r} is invalid; must be an int >= 1")
+    base = ThromboNavEnv(batch_size=[num_envs], device=device, config=env_config, seed=seed)
+    transforms = [InitTracker()]
+    primer = agent.make_primer()
+    if primer is not None:
+        transforms.append(primer)
+    return TransformedEnv(base, Compose(*transforms))
+
+
+class HeatupPolicy(TensorDictModuleBase):
+    """The agent's exploring policy, whose action is replaced by a uniform random one while `heatup`.
+
+    The agent still runs during heat-up so that its recurrent state is carried (and stored) as in
+    normal collection.
+    """
+
+    def __init__(self, policy: TensorDictModuleBase, random_policy: RandomPolicy) -> None:
+        super().__init__()
+        self.policy = policy
+        self.random_policy = random_policy
+        self.heatup = True
+        self.in_keys = policy.in_keys
+        self.out_keys = policy.out_keys
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        tensordict = self.policy(tensordict)
+        if self.heatup:
+            tensordict = self.random_policy(tensordict)
+        return tensordict
+
+
+def rng_state() -> dict[str, Any]:
+    return {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate()}
+
+
+def set_rng_state(state: dict[str, Any]) -> None:
+    torch.set_rng_state(state["torch"])
+    np.random.set_state(state["numpy"])
+    random.setstate(state["python"])
+
+
+def episode_scalars(batch: TensorDictBase) -> dict[str, float]:
+    """Training-episode metrics of a collector batch (episodes that ended in it)."""
+    nxt = batch["next"]
+    done = nxt["done"].reshape(-1)
+    if not bool(done.any()):
+        return {}
+    pick = lambda key: nxt[key].reshape(-1)[done]  # noqa: E731
+    success = pick("episode_success")
+    out = {
+        "train/episodes_finished": float(done.sum()),
+        "train/episode_success_rate": float(success.mean()),
+        "train/episode_path_ratio": float(pick("episode_path_ratio").mean()),
+        "train/episode_steps": float(pick("episode_steps").mean()),
+        "train/episode_peak_tip_force_n": float(pick("episode_peak_tip_force_n").mean()),
+    }
+    if bool((success > 0.5).any()):
+        out["train/episode_procedure_time_s"] = float(pick("episode_procedure_time_s")[success > 0.5].mean())
+    return out
+
+
+# ------------------------------------------------------------------------------------------ the run
+def train(cfg: dict[str, Any]) -> dict[str, Any]:
+    """Run (or resume) training as `cfg` says; returns the final counters and the last evaluation."""
+    # --- settings
+    settings = settings_from_config(cfg)
+    env_config = env_config_from_config(cfg)
+    run_dir = Path(cfg["run_dir"])
+    run_dir.mkdir(parents=True, exist_ok=True)
+    algo_name, algo_agent_config = cfg["algo"]["name"], dict(cfg["algo"].get("agent") or {})
+    num_envs, device = cfg["env"]["num_envs"], str(cfg["env"].get("device", "cpu"))
+    random.seed(settings.seed)
+    np.random.seed(settings.seed)
+    torch.manual_seed(settings.seed)
+
+    # --- agent and environments
+    agent = make_agent(
+        algo_name,
+        algo_agent_config,
+        obs_dim=OBS_DIM,
+        action_dim=ACTION_DIM,
+        num_tasks=NUM_TASKS,
+        device=device,
+    )
+    env = make_env(env_config, num_envs, device, settings.seed, agent)
+    eval_env = make_env(env_config, settings.eval_num_envs, device, settings.eval_seed, agent)
+
+    # --- replay buffer
+    replay_keys = tuple(agent.recurrent_keys) if settings.store_recurrent_state else ()
+    buffer = make_replay_buffer(
+        settings.replay_capacity,
+        num_envs,
+        agent.sequence_length,
+        settings.batch_size,
+        storage=settings.replay_storage,
+        scratch_dir=run_dir / "replay_memmap",
+        device="cpu",
+    )
+    checkpoints = CheckpointManager(run_dir / "checkpoints")
+    counters = Counters(next_eval_step=settings.eval_every_steps)
+    random_policy = RandomPolicy(ACTION_DIM, seed=settings.seed + 1)
+    resumed_from = None
+    if cfg.get("resume", False) and checkpoints.has_latest():
+        payload = checkpoints.load_latest(buffer)
+        restore(payload, agent, env, random_policy, counters, algo_name, num_envs)
+        mark_column_ends(buffer)
+        resumed_from = counters.env_steps
+    else:
+        for path in (cfg.get("replay", {}) or {}).get("seed_from", []) or []:
+            seed_buffer_from(buffer, path, num_envs, replay_keys)
+
+    logger_cfg = dict(cfg.get("logger", {}) or {})
+    logger = RunLogger(
+        run_dir,
+        settings.total_steps,
+        tensorboard=bool(logger_cfg.get("tensorboard", True)),
+        console=bool(logger_cfg.get("console", True)),
+        resume_step=resumed_from,
+    )
+    if resumed_from is not None:
+        logger.log(
+            {"run/resumed_from_env_steps": resumed_from, "run/replay_transitions": len(buffer)}, resumed_from
+        )
+
+    def payload() -> dict[str, Any]:
+        return {
+            "algo": algo_name,
+            "algo_config": algo_agent_config,
+            "env_config": asdict(env_config),
+            "settings": asdict(settings),
+            "num_envs": num_envs,
+            "counters": asdict(counters),
+            "agent": agent.state_dict(),
+            "agent_optimizer": agent.optimizer_state(),
+            "rng": rng_state(),
+            "random_policy_rng": random_policy.generator.get_state(),
+            "env_episode_count": env.base_env.episode_count.copy(),
+        }
+
+    # --- the loop
+    explore = HeatupPolicy(agent.policy(explore=True), random_policy)
+    eval_policy = agent.policy(explore=False)
+    collector = Collector(
+        env, explore, frames_per_batch=num_envs * settings.steps_per_collect, total_frames=-1
+    )
+    last_eval: dict[str, dict[str, float]] = {}
+    update_scalars: list[dict[str, float]] = []
+    tick_time, tick_steps, tick_updates = time.monotonic(), counters.env_steps, counters.updates
+    try:
+        for batch in collector:
+            # collect -> store
+            explore.heatup = counters.env_steps + batch.numel() <= settings.heatup_steps
+            buffer.extend(transitions_for_replay(batch, replay_keys))
+            counters.env_steps += batch.numel()
+            counters.episodes += int(batch["next", "done"].sum())
+            train_scalars = episode_scalars(batch)
+
+            # update
+            if counters.env_steps >= settings.heatup_steps:
+                counters.pending_updates += batch.numel() * settings.updates_per_step
+                while counters.pending_updates >= 1.0:
+                    update_scalars.append(agent.update(sample_sequences(buffer, agent.sequence_length)))
+                    counters.updates += 1
+                    counters.pending_updates -= 1.0
+
+            # evaluate (deterministic, fixed episodes) and keep the best
+            if counters.env_steps >= counters.next_eval_step or counters.env_steps >= settings.total_steps:
+                last_eval = evaluate(eval_env, eval_policy, settings.eval_episodes, settings.eval_seed)
+                logger.log(flatten_metrics(last_eval), counters.env_steps)
+                counters.next_eval_step = counters.env_steps + settings.eval_every_steps
+                overall = last_eval["all"]
+                key = (overall["success_rate"], overall["path_ratio"])
+                if key > (counters.best_eval_success_rate, counters.best_eval_path_ratio):
+                    counters.best_eval_success_rate, counters.best_eval_path_ratio = key
+                    checkpoints.save_best({**payload(), "eval": last_eval})
+
+            # log
+            if train_scalars or counters.env_steps >= counters.next_log_step:
+                now = time.monotonic()
+                elapsed = max(now - tick_time, 1e-9)
+                steps_per_s = (counters.env_steps - tick_steps) / elapsed
+                updates_per_s = (counters.updates - tick_updates) / elapsed
+                scalars = dict(train_scalars)
+                if counters.env_steps >= counters.next_log_step:
+                    scalars.update(
+                        {
+                            "speed/env_steps_per_s": steps_per_s,
+                            "speed/updates_per_s": updates_per_s,
+                            "train/updates": counters.updates,
+                            "train/episodes": counters.episodes,
+                            "train/heatup": float(explore.heatup),
+                        }
+                    )
+                    for name in update_scalars[0] if update_scalars else {}:
+                        scalars[f"update/{name}"] = float(np.mean([u[name] for u in update_scalars]))
+                    update_scalars.clear()
+                    counters.next_log_step = counters.env_steps + settings.log_every_steps
+                    tick_time, tick_steps, tick_updates = now, counters.env_steps, counters.updates
+                logger.log(scalars, counters.env_steps)
+                logger.progress(counters.env_steps, counters.updates, steps_per_s, updates_per_s)
+
+            # checkpoint
+            finished = counters.env_steps >= settings.total_steps
+            if counters.env_steps >= counters.next_checkpoint_step or finished:
+                counters.next_checkpoint_step = counters.env_steps + settings.checkpoint_every_steps
+                checkpoints.save_latest(payload(), buffer, counters.env_steps)
+            if finished:
+                break
+    finally:
+        collector.shutdown()
+        logger.close()
+    return {
+        "counters": asdict(counters),
+        "eval": last_eval,
+        "run_dir": str(run_dir),
+        "resumed_from": resumed_from,
+        "replay_transitions": len(buffer),
+    }
+
+
+def restore(
+    payload: dict[str, Any],
+    agent: Agent,
+    env: TransformedEnv,
+    random_policy: RandomPolicy,
+    counters: Counters,
+    algo_name: str,
+    num_envs: int,
+) -> None:
+    """Put a `latest.pt` payload back into the run's objects (the buffer is loaded by the manager)."""
+    if payload["algo"] != algo_name:
+        raise ValueError(f"checkpoint was written by algo {payload['algo']!r}; this run is {algo_name!r}")
+    if payload["num_envs"] != num_envs:
+        raise ValueError(
+            f"checkpoint has env.num_envs = {payload['num_envs']}; this run has {num_envs} "
+            "(the replay layout needs the same number)"
+        )
+    agent.load_state_dict(payload["agent"])
+    agent.load_optimizer_state(payload["agent_optimizer"])
+    for name, value in payload["counters"].items():
+        setattr(counters, name, value)
+    set_rng_state(payload["rng"])
+    random_policy.generator.set_state(payload["random_policy_rng"])
+    env.base_env.episode_count[:] = payload["env_episode_count"]
+
+
+def seed_buffer_from(buffer, path: str | Path, num_envs: int, extra_keys: tuple = ()) -> int:
+    """Add a trajectory dataset (scripts/collect.py) to the replay buffer before training.
+
+    Only the replay keys (`TRANSITION_KEYS` + `extra_keys`) are taken, so the stored layout matches
+    what collection adds afterwards.
+    """
+    data, _ = load_trajectory_dataset(
+        path, expected_obs_dim=OBS_DIM, expected_action_dim=ACTION_DIM, expected_num_tasks=NUM_TASKS
+    )
+    keys = [k for k in TRANSITION_KEYS if k != SEGMENT_END_KEY] + list(extra_keys)
+    missing = [str(k) for k in keys if k not in data.keys(True, True)]
+    if missing:
+        raise ValueError(f"dataset {path} lacks replay key(s) {missing}")
+    selected = data.select(*keys, *([SEGMENT_END_KEY] if SEGMENT_END_KEY in data.keys() else []))
+    return add_trajectories(buffer, selected, num_columns=num_envs)

@@ -1,0 +1,124 @@
+"""Simulator throughput: environment steps/s against batch size, raw and through TorchRL.
+
+One environment step is 1/7.5 s of simulated time: both devices, wall contact with friction, in the
+ten shipped patients at random scales, under random actions. Two numbers per batch size, measured
+side by side in one process:
+
+- `raw`: `BatchSimulator.step` alone (the Warp kernels; a CUDA graph on GPU);
+- `torchrl`: `ThromboNavEnv.step_and_maybe_reset` (observation, reward, path length, auto-reset).
+
+    python scripts/bench_sim.py --device cpu --num-envs 1 16 64 256 --json out.json
+
+The JSON is a list of {"device", "num_envs", "env_steps_per_s", "mem_bytes_per_env", "interface", ...}.
+`mem_bytes_per_env` counts the per-environment Warp and torch buffers of the simulator and env;
+the shared wall field (all patients) is reported once as `shared_field_bytes`.
+"""
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import torch  # noqa: E402
+import warp as wp  # noqa: E402
+
+from envs.io_utils import atomic_write_text  # noqa: E402
+from envs.thrombonav_env import ACTION_DIM, ThromboNavEnv  # noqa: E402
+
+
+def _array_bytes(obj) -> int:
+    total = 0
+    for value in vars(obj).values():
+        if isinstance(value, wp.array):
+            total += value.capacity
+        elif isinstance(value, torch.Tensor):
+            total += value.numel() * value.element_size()
+    return total
+
+
+def _sync(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize()
+    wp.synchronize()
+
+
+def bench(num_envs: int, device: str, steps: int, seed: int) -> list[dict]:
+    env = ThromboNavEnv(batch_size=[num_envs], device=device, seed=seed)
+    sim = env.sim
+    gen = torch.Generator(device=env.device).manual_seed(seed)
+    mem = (
+        _array_bytes(sim.solver) + _array_bytes(sim.state) + _array_bytes(sim.control) + _array_bytes(sim)
+        + _array_bytes(env)
+    ) / num_envs
+    field_bytes = sum(v.capacity for v in vars(sim.walls.field).values() if isinstance(v, wp.array))
+    rows = []
+    # Raw kernels.
+    for _ in range(3):
+        a = torch.rand(num_envs, 4, generator=gen, device=env.device, dtype=torch.float64) * 2 - 1
+        sim.step(a[:, [0, 2]] * 40.0, a[:, [1, 3]] * 3.14159, env.config.dt)
+    _sync(env.device)
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        a = torch.rand(num_envs, 4, generator=gen, device=env.device, dtype=torch.float64) * 2 - 1
+        sim.step(a[:, [0, 2]] * 40.0, a[:, [1, 3]] * 3.14159, env.config.dt)
+    _sync(env.device)
+    raw = num_envs * steps / (time.perf_counter() - t0)
+    # Through TorchRL, with auto-reset.
+    td = env.reset()
+    for _ in range(2):
+        td["action"] = torch.rand(num_envs, ACTION_DIM, generator=gen, device=env.device) * 2 - 1
+        _, td = env.step_and_maybe_reset(td)
+    _sync(env.device)
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        td["action"] = torch.rand(num_envs, ACTION_DIM, generator=gen, device=env.device) * 2 - 1
+        _, td = env.step_and_maybe_reset(td)
+    _sync(env.device)
+    wrapped = num_envs * steps / (time.perf_counter() - t0)
+    name = torch.cuda.get_device_name(env.device) if env.device.type == "cuda" else "cpu"
+    for interface, rate in (("raw", raw), ("torchrl", wrapped)):
+        rows.append(
+            {
+                "device": name,
+                "num_envs": num_envs,
+                "interface": interface,
+                "env_steps_per_s": round(rate, 1),
+                "mem_bytes_per_env": int(mem),
+                "shared_field_bytes": int(field_bytes),
+                "substeps": env.config.rod.substeps,
+                "steps_timed": steps,
+            }
+        )
+    return rows
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--device", default="cpu")
+    parser.add_argument("--num-envs", type=int, nargs="+", default=[1, 16, 64, 256])
+    parser.add_argument("--steps", type=int, default=20, help="timed steps per batch size")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--json", type=Path)
+    args = parser.parse_args()
+    if any(n < 1 for n in args.num_envs) or args.steps < 1:
+        parser.error(f"--num-envs values and --steps must be >= 1 (got {args.num_envs}, {args.steps})")
+    rows = []
+    for n in args.num_envs:
+        rows += bench(n, args.device, args.steps, args.seed)
+        r, w = rows[-2], rows[-1]
+        overhead = 1.0 - w["env_steps_per_s"] / r["env_steps_per_s"]
+        print(
+            f"{r['device']:>22s}  E={n:6d}  raw {r['env_steps_per_s']:>11.1f}/s  torchrl {w['env_steps_per_s']:>11.1f}/s"
+            f"  wrapper overhead {100 * overhead:5.1f}%  {r['mem_bytes_per_env'] / 1024:8.1f} KiB/env",
+            flush=True,
+        )
+    if args.json:
+        atomic_write_text(args.json, json.dumps(rows, indent=1) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,167 @@
+"""The training loop (`algos/training.py`) through `scripts/train.py`: smoke run, kill -9 + resume, bad configs."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+import torch
+
+from algos.checkpoint import CheckpointManager, load_checkpoint
+from algos.logging import read_csv_log
+from algos.registry import make_agent
+from algos.replay import make_replay_buffer
+from algos.training import (
+    Counters,
+    RandomPolicy,
+    compose_config,
+    env_config_from_config,
+    restore,
+    settings_from_config,
+)
+
+REPO = Path(__file__).resolve().parents[2]
+TRAIN = [
+    sys.executable,
+    str(REPO / "scripts" / "train.py"),
+    "algo=sac",
+    "experiment=smoke",
+    "logger.console=false",
+]
+
+
+def run_train(run_dir, *overrides, timeout=420):
+    proc = subprocess.run(
+        [*TRAIN, f"hydra.run.dir={run_dir}", *overrides],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+    assert proc.returncode == 0, f"train.py failed ({proc.returncode}):\n{proc.stderr[-3000:]}"
+    return proc
+
+
+def test_smoke_run_writes_checkpoints_and_logs(tmp_path):
+    run_train(tmp_path)
+    latest = load_checkpoint(tmp_path / "checkpoints" / "latest.pt")
+    assert latest["counters"]["env_steps"] == 400, (
+        f"latest at {latest['counters']['env_steps']} steps, expected 400"
+    )
+    assert latest["counters"]["updates"] == 30, (
+        f"{latest['counters']['updates']} updates, expected (400-100)*0.1"
+    )
+    assert (tmp_path / "checkpoints" / "best.pt").is_file(), "no best.pt"
+    rows = read_csv_log(tmp_path / "metrics.csv")
+    names = {r["name"] for r in rows}
+    for name in (
+        "eval/all/success_rate",
+        "eval/A3R/path_ratio",
+        "eval/all/procedure_time_s",
+        "eval/all/peak_tip_force_n",
+        "speed/env_steps_per_s",
+        "update/loss_qvalue",
+    ):
+        assert name in names, f"{name} not logged; logged: {sorted(names)}"
+    evals = [r["env_steps"] for r in rows if r["name"] == "eval/all/success_rate"]
+    assert evals == [200, 400], f"evaluations at {evals}, expected [200, 400]"
+    assert list((tmp_path / "tensorboard").glob("events.*")), "no TensorBoard events"
+
+
+def test_kill_minus_9_then_resume_keeps_counters_replay_and_optimiser(tmp_path):
+    overrides = [
+        f"hydra.run.dir={tmp_path}",
+        "training.total_steps=600",
+        "training.checkpoint_every_steps=100",
+        "training.eval_every_steps=1000",
+        "logger.tensorboard=false",
+    ]
+    proc = subprocess.Popen([*TRAIN, *overrides], cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    latest_path = tmp_path / "checkpoints" / "latest.pt"
+    deadline = time.monotonic() + 300
+    try:
+        while time.monotonic() < deadline and proc.poll() is None:
+            if latest_path.exists() and load_checkpoint(latest_path)["counters"]["updates"] > 0:
+                break
+            time.sleep(0.2)
+        assert proc.poll() is None, f"training ended before it could be killed:\n{proc.stderr.read()[-2000:]}"
+        os.kill(proc.pid, signal.SIGKILL)
+    finally:
+        proc.wait(timeout=60)
+    saved = load_checkpoint(latest_path)  # never torn: written atomically
+    steps = saved["counters"]["env_steps"]
+    assert 0 < steps < 600 and saved["counters"]["updates"] > 0, (
+        f"killed checkpoint counters {saved['counters']}"
+    )
+
+    # what a resumed run restores is exactly what the checkpoint holds
+    common = ["experiment=smoke", f"run_dir={tmp_path}", *overrides[1:]]
+    cfg = compose_config(common)
+    settings = settings_from_config(cfg)
+    num_envs = cfg["env"]["num_envs"]
+    agent = make_agent("sac", cfg["algo"]["agent"], obs_dim=30, action_dim=4, num_tasks=5)
+    buffer = make_replay_buffer(
+        settings.replay_capacity, num_envs, agent.sequence_length, settings.batch_size
+    )
+    payload = CheckpointManager(tmp_path / "checkpoints").load_latest(buffer)
+    env_stub = SimpleNamespace(base_env=SimpleNamespace(episode_count=np.zeros(num_envs, dtype=np.int64)))
+    counters = Counters()
+    restore(payload, agent, env_stub, RandomPolicy(4), counters, "sac", num_envs)
+    assert counters.env_steps == steps and len(buffer) == steps, f"counters {counters}, buffer {len(buffer)}"
+    saved_opt = payload["agent_optimizer"]["optimizer"]["state"]
+    opt = agent.optimizer_state()["optimizer"]["state"]
+    assert saved_opt.keys() == opt.keys() and len(opt) > 0, "optimiser state keys differ"
+    for k in opt:
+        for name in ("exp_avg", "exp_avg_sq", "step"):
+            assert torch.equal(opt[k][name], saved_opt[k][name]), (
+                f"optimiser {name} of param {k} not restored"
+            )
+    assert torch.equal(torch.get_rng_state(), payload["rng"]["torch"]), "torch RNG state not restored"
+    assert (env_stub.base_env.episode_count == payload["env_episode_count"]).all(), (
+        "episode counters not restored"
+    )
+    assert (env_stub.base_env.episode_count > 0).all(), "episode counters were never advanced"
+    before = buffer[:].select("observation", "action", ("next", "reward")).clone()
+
+    # resume in a fresh process and finish the run
+    run_train(tmp_path, "resume=true", *overrides[1:])
+    final = load_checkpoint(latest_path)
+    assert final["counters"]["env_steps"] == 600, f"resumed run ended at {final['counters']['env_steps']}"
+    assert final["counters"]["updates"] == 50, (
+        f"{final['counters']['updates']} updates, expected (600-100)*0.1"
+    )
+    after = make_replay_buffer(settings.replay_capacity, num_envs, agent.sequence_length, settings.batch_size)
+    CheckpointManager(tmp_path / "checkpoints").load_latest(after)
+    assert len(after) == 600, f"final buffer holds {len(after)} transitions, expected 600"
+    rows = before.shape[1]
+    kept = after[:][:, :rows].select("observation", "action", ("next", "reward"))
+    assert (kept == before).all(), "transitions collected before the checkpoint were lost or changed"
+    log = read_csv_log(tmp_path / "metrics.csv")
+    resumed = [r["value"] for r in log if r["name"] == "run/resumed_from_env_steps"]
+    assert resumed == [steps], f"resume marker {resumed}, expected [{steps}]"
+    speed_steps = [r["env_steps"] for r in log if r["name"] == "speed/env_steps_per_s"]
+    assert speed_steps == sorted(set(speed_steps)), f"log has repeated steps after resume: {speed_steps}"
+
+
+@pytest.mark.parametrize(
+    ("override", "message"),
+    [
+        ("task=A9", "task = 'A9' is invalid; must be 'all' or one of A1"),
+        ("training.total_steps=0", "total_steps = 0 is invalid; must be an int >= 1"),
+        ("replay.storage=disk", "replay_storage = 'disk' is invalid"),
+        ("algo.updates_per_step=-1", "updates_per_step = -1 is invalid"),
+        ("+training.eval_evry=5", "unknown training/replay option(s) ['eval_evry']"),
+        ("env.options.max_start_target_path_mm=-3", "max_start_target_path_mm = -3 is invalid"),
+    ],
+)
+def test_bad_config_values_are_named(tmp_path, override, message):
+    cfg = compose_config(["experiment=smoke", f"run_dir={tmp_path}", override])
+    with pytest.raises(ValueError) as info:
+        settings_from_config(cfg)
+        env_config_from_config(cfg)
+    assert message in str(info.value), f"error {str(info.value)!r} does not contain {message!r}"
