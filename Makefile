@@ -20,6 +20,7 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(PY) scripts/describe_patients.py
 	$(PY) scripts/show_patients.py --out $(DEMO_DIR)/patients.png
+	$(PY) scripts/play.py --task A1 --patient P01 --controller scripted --steps 120 --out $(DEMO_DIR)/play
 	@echo "demo artefacts in $(DEMO_DIR)/"
 
 test: $(STAMP)

@@ -14,7 +14,13 @@ from typing import Any
 from algos.checkpoint import load_checkpoint
 from algos.evaluation import RandomPolicy, run_episodes, summarise
 from algos.registry import make_agent
-from algos.replay import SEGMENT_END_KEY, TRANSITION_KEYS, save_trajectory_dataset
+from algos.replay import (
+    DATASET_META,
+    SEGMENT_END_KEY,
+    TRANSITION_KEYS,
+    DatasetError,
+    save_trajectory_dataset,
+)
 from algos.training import make_env
 from envs.config import EnvConfig
 from envs.thrombonav_env import ACTION_DIM, NUM_TASKS, OBS_DIM
@@ -31,6 +37,8 @@ def collect_dataset(
     random_actions: bool = False,
 ) -> dict[str, Any]:
     """Run the checkpoint's agent (or random actions) for `episodes` episodes and write the dataset."""
+    if (Path(out) / DATASET_META).exists():
+        raise DatasetError(f"{out}: a dataset already exists here; choose another path")
     payload = load_checkpoint(checkpoint)
     agent = make_agent(
         payload["algo"],

@@ -113,7 +113,8 @@ class RunLogger:
         fraction = min(1.0, env_steps / max(1, self.total_steps))
         filled = int(round(30 * fraction))
         line = (
-            f"[{'#' * filled}{'.' * (30 - filled)}] {100 * fraction:5.1f}% steps {env_steps}/{self.total_steps}"
+            f"[{'#' * filled}{'.' * (30 - filled)}] {100 * fraction:5.1f}%"
+            f" steps {env_steps}/{self.total_steps}"
             f" | {steps_per_s:7.1f} steps/s | updates {updates} ({updates_per_s:.1f}/s)"
             f" | success train {self.latest_success_rate:.2f} eval {self.latest_eval_success_rate:.2f}"
         )

@@ -63,7 +63,7 @@ def make_replay_buffer(
     scratch_dir: str | Path | None = None,
     device: str | torch.device = "cpu",
 ) -> TensorDictReplayBuffer:
-    """A buffer of `capacity` transitions from `num_envs` columns; `sample()` gives [batch_size, sequence_length]."""
+    """A buffer of `capacity` transitions in `num_envs` columns; `sample()` gives [batch_size, T]."""
     checks = [
         (
             "capacity",
@@ -105,7 +105,7 @@ def make_replay_buffer(
 
 
 def transitions_for_replay(batch: TensorDictBase, extra_keys: Sequence = ()) -> TensorDictBase:
-    """The replay keys of a collector batch [E, T] (+ `extra_keys`, e.g. recurrent state), with "segment_end"."""
+    """The replay keys of a collector batch [E, T] (+ `extra_keys`: recurrent state), with "segment_end"."""
     out = batch.select(*(k for k in TRANSITION_KEYS if k != SEGMENT_END_KEY), *extra_keys)
     out.set(SEGMENT_END_KEY, torch.zeros(*batch.shape, 1, dtype=torch.bool, device=batch.device))
     return out
@@ -203,7 +203,7 @@ def load_trajectory_dataset(
     expected_num_tasks: int | None = None,
     verify: bool = True,
 ) -> tuple[TensorDictBase, dict[str, Any]]:
-    """Load (transitions [N], meta) of a dataset, refusing incompatible or damaged ones with `DatasetError`."""
+    """Load (transitions [N], meta) of a dataset; incompatible or damaged ones raise `DatasetError`."""
     path = Path(path)
     meta_path = path / DATASET_META
     if not meta_path.is_file():

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 import random
+import sys
 import time
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
@@ -196,12 +197,14 @@ class HeatupPolicy(TensorDictModuleBase):
 
 
 def rng_state() -> dict[str, Any]:
-    return {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate()}
+    # The legacy global NumPy state is saved too: libraries we call may draw from it.
+    numpy_state = np.random.get_state()  # noqa: NPY002
+    return {"torch": torch.get_rng_state(), "numpy": numpy_state, "python": random.getstate()}
 
 
 def set_rng_state(state: dict[str, Any]) -> None:
     torch.set_rng_state(state["torch"])
-    np.random.set_state(state["numpy"])
+    np.random.set_state(state["numpy"])  # noqa: NPY002
     random.setstate(state["python"])
 
 
@@ -236,7 +239,7 @@ def train(cfg: dict[str, Any]) -> dict[str, Any]:
     algo_name, algo_agent_config = cfg["algo"]["name"], dict(cfg["algo"].get("agent") or {})
     num_envs, device = cfg["env"]["num_envs"], str(cfg["env"].get("device", "cpu"))
     random.seed(settings.seed)
-    np.random.seed(settings.seed)
+    np.random.seed(settings.seed)  # noqa: NPY002 (global state other libraries may use)
     torch.manual_seed(settings.seed)
 
     # --- agent and environments
@@ -267,11 +270,16 @@ def train(cfg: dict[str, Any]) -> dict[str, Any]:
     random_policy = RandomPolicy(ACTION_DIM, seed=settings.seed + 1)
     resumed_from = None
     if cfg.get("resume", False) and checkpoints.has_latest():
-        payload = checkpoints.load_latest(buffer)
-        restore(payload, agent, env, random_policy, counters, algo_name, num_envs)
+        saved = checkpoints.load_latest(buffer)
+        restore(saved, agent, env, random_policy, counters, algo_name, num_envs)
         mark_column_ends(buffer)
         resumed_from = counters.env_steps
     else:
+        if cfg.get("resume", False):
+            print(
+                f"resume=true but {checkpoints.latest_path} does not exist: starting a new run",
+                file=sys.stderr,
+            )
         for path in (cfg.get("replay", {}) or {}).get("seed_from", []) or []:
             seed_buffer_from(buffer, path, num_envs, replay_keys)
 
@@ -305,6 +313,7 @@ def train(cfg: dict[str, Any]) -> dict[str, Any]:
 
     # --- the loop
     explore = HeatupPolicy(agent.policy(explore=True), random_policy)
+    explore.heatup = counters.env_steps < settings.heatup_steps
     eval_policy = agent.policy(explore=False)
     collector = Collector(
         env, explore, frames_per_batch=num_envs * settings.steps_per_collect, total_frames=-1
@@ -315,15 +324,19 @@ def train(cfg: dict[str, Any]) -> dict[str, Any]:
     try:
         for batch in collector:
             # collect -> store
-            explore.heatup = counters.env_steps + batch.numel() <= settings.heatup_steps
+            # (the flag set here applies to the next batch, which starts at the updated counter)
+            explore.heatup = counters.env_steps + batch.numel() < settings.heatup_steps
             buffer.extend(transitions_for_replay(batch, replay_keys))
             counters.env_steps += batch.numel()
             counters.episodes += int(batch["next", "done"].sum())
             train_scalars = episode_scalars(batch)
 
-            # update
-            if counters.env_steps >= settings.heatup_steps:
-                counters.pending_updates += batch.numel() * settings.updates_per_step
+            # update: `updates_per_step` per exploration step made after the heat-up
+            learning_steps = counters.env_steps - max(
+                counters.env_steps - batch.numel(), settings.heatup_steps
+            )
+            if learning_steps > 0:
+                counters.pending_updates += learning_steps * settings.updates_per_step
                 while counters.pending_updates >= 1.0:
                     update_scalars.append(agent.update(sample_sequences(buffer, agent.sequence_length)))
                     counters.updates += 1

@@ -17,7 +17,7 @@ import warp as wp
 from envs.anatomy.sdf import build_sdf_field
 from envs.anatomy.vasculature import Vasculature, Vessel
 from kernels.devices import guidewire_035, neuron_max_088
-from kernels.reference_cases import Bench, CaseResult, _result, uniform_device
+from kernels.reference_cases import Bench, CaseResult, _result, current_device, uniform_device
 from kernels.rod_solver import CATHETER, WIRE, RodSolverConfig
 
 TUBE_RADIUS_MM = 3.0
@@ -50,15 +50,16 @@ def channel_vasculature(bend_radius_mm: float | None, straight_mm: float = 150.0
 
 
 def _channel_bench(vasc: Vasculature, config: RodSolverConfig, wire=None, catheter=None, start=(0.0, 0.0, 0.0)):
-    field = build_sdf_field(vasc)
+    device = current_device()
+    field = build_sdf_field(vasc, device=device)
     bench = Bench(
         catheter or neuron_max_088(),
         wire or guidewire_035(),
         config,
         walls=field,
         insertion_direction=(0.0, 0.0, 1.0),
-        patient=wp.array([0], dtype=wp.int32),
-        scale=wp.array(np.array([[1.0, 1.0]], dtype=np.float32), dtype=wp.float32),
+        patient=wp.array([0], dtype=wp.int32, device=device),
+        scale=wp.array(np.array([[1.0, 1.0]], dtype=np.float32), dtype=wp.float32, device=device),
     )
     bench.scene.insertion_point.assign(np.array([start], dtype=np.float64))
     return bench, field

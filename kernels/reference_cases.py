@@ -21,6 +21,17 @@ from kernels.devices import DeviceSpec, guidewire_035, neuron_max_088
 from kernels.rod_solver import CATHETER, WIRE, RodModel, RodSolver, RodSolverConfig, make_scene
 
 ENV_DT = 1.0 / 7.5
+_DEVICE = "cpu"
+
+
+def set_device(device: str) -> None:
+    """Run every following case on `device` ("cpu" or "cuda:0"); used by `scripts/gpu_check.py`."""
+    global _DEVICE
+    _DEVICE = str(device)
+
+
+def current_device() -> str:
+    return _DEVICE
 
 
 @dataclass(frozen=True)
@@ -60,13 +71,13 @@ class Bench:
 
     def __init__(self, catheter: DeviceSpec, wire: DeviceSpec, config: RodSolverConfig | None = None, walls=None,
                  insertion_direction=(1.0, 0.0, 0.0), num_envs: int = 1, **scene_kw):
-        self.model = RodModel(catheter, wire)
+        self.model = RodModel(catheter, wire, device=_DEVICE)
         self.solver = RodSolver(self.model, num_envs, config or RodSolverConfig())
         self.state = self.solver.make_state()
         self.control = self.solver.make_control()
         self.num_envs = num_envs
         direction = np.tile(np.asarray(insertion_direction, dtype=np.float64), (num_envs, 1))
-        self.scene = make_scene(np.zeros((num_envs, 3)), direction, walls=walls, **scene_kw)
+        self.scene = make_scene(np.zeros((num_envs, 3)), direction, device=_DEVICE, walls=walls, **scene_kw)
 
     def node_at_depth_zero(self, dev: int, inserted_approx: float) -> float:
         """An inserted length that puts a node exactly at the insertion point (clean clamp)."""

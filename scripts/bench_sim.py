@@ -55,6 +55,9 @@ def bench(num_envs: int, device: str, steps: int, seed: int) -> list[dict]:
     ) / num_envs
     field_bytes = sum(v.capacity for v in vars(sim.walls.field).values() if isinstance(v, wp.array))
     rows = []
+    t0 = time.perf_counter()
+    env.reset()  # devices placed along their routes in every environment
+    reset_s = time.perf_counter() - t0
     # Raw kernels.
     for _ in range(3):
         a = torch.rand(num_envs, 4, generator=gen, device=env.device, dtype=torch.float64) * 2 - 1
@@ -89,6 +92,7 @@ def bench(num_envs: int, device: str, steps: int, seed: int) -> list[dict]:
                 "mem_bytes_per_env": int(mem),
                 "shared_field_bytes": int(field_bytes),
                 "substeps": env.config.rod.substeps,
+                "reset_all_s": round(reset_s, 3),
                 "steps_timed": steps,
             }
         )

@@ -35,19 +35,32 @@ def ours(cfg: TdMpc2Config, device: str):
     policy = agent.policy(explore=True)
 
     def plan(num_envs):
-        td = TensorDict({"observation": torch.randn(num_envs, OBS_DIM, device=device),
-                         "task_index": torch.randint(0, NUM_TASKS, (num_envs,), device=device),
-                         "is_init": torch.zeros(num_envs, 1, dtype=torch.bool, device=device)}, [num_envs])
+        td = TensorDict(
+            {
+                "observation": torch.randn(num_envs, OBS_DIM, device=device),
+                "task_index": torch.randint(0, NUM_TASKS, (num_envs,), device=device),
+                "is_init": torch.zeros(num_envs, 1, dtype=torch.bool, device=device),
+            },
+            [num_envs],
+        )
         return lambda: policy(td)
 
     batch_rows = cfg.sequence_length
-    batch = TensorDict({
-        "observation": torch.randn(256, batch_rows, OBS_DIM), "action": torch.rand(256, batch_rows, ACTION_DIM) * 2 - 1,
-        "task_index": torch.randint(0, NUM_TASKS, (256, batch_rows)),
-        "is_init": torch.zeros(256, batch_rows, 1, dtype=torch.bool),
-        "next": {"observation": torch.randn(256, batch_rows, OBS_DIM), "reward": torch.randn(256, batch_rows, 1) * 0.01,
-                 "terminated": torch.zeros(256, batch_rows, 1, dtype=torch.bool),
-                 "done": torch.zeros(256, batch_rows, 1, dtype=torch.bool)}}, [256, batch_rows]).to(device)
+    batch = TensorDict(
+        {
+            "observation": torch.randn(256, batch_rows, OBS_DIM),
+            "action": torch.rand(256, batch_rows, ACTION_DIM) * 2 - 1,
+            "task_index": torch.randint(0, NUM_TASKS, (256, batch_rows)),
+            "is_init": torch.zeros(256, batch_rows, 1, dtype=torch.bool),
+            "next": {
+                "observation": torch.randn(256, batch_rows, OBS_DIM),
+                "reward": torch.randn(256, batch_rows, 1) * 0.01,
+                "terminated": torch.zeros(256, batch_rows, 1, dtype=torch.bool),
+                "done": torch.zeros(256, batch_rows, 1, dtype=torch.bool),
+            },
+        },
+        [256, batch_rows],
+    ).to(device)
     return plan, lambda: agent.update(batch)
 
 
@@ -55,31 +68,64 @@ def torchrl_port(cfg: TdMpc2Config, device: str):
     from torchrl.modules import TdMpc2Planner
     from torchrl.objectives import TdMpc2Loss
     from torchrl.trainers.algorithms.configs.modules import (
-        _make_tdmpc2_policy_prior, _make_tdmpc2_q_ensemble, _make_tdmpc2_world_model)
+        _make_tdmpc2_policy_prior,
+        _make_tdmpc2_q_ensemble,
+        _make_tdmpc2_world_model,
+    )
 
-    world = _make_tdmpc2_world_model(observation_dim=OBS_DIM, action_dim=ACTION_DIM, latent_dim=cfg.latent_dim,
-                                     encoder_dim=cfg.enc_dim, encoder_depth=cfg.enc_layers - 1, mlp_dim=cfg.mlp_dim,
-                                     device=device)
-    prior = _make_tdmpc2_policy_prior(latent_dim=cfg.latent_dim, action_dim=ACTION_DIM, mlp_dim=cfg.mlp_dim,
-                                      device=device)
-    q_ens = _make_tdmpc2_q_ensemble(latent_dim=cfg.latent_dim, action_dim=ACTION_DIM, mlp_dim=cfg.mlp_dim,
-                                    num_q=cfg.num_q, device=device)
-    planner = TdMpc2Planner(world, prior, q_ens, horizon=cfg.horizon, num_samples=cfg.num_samples,
-                            num_elites=cfg.num_elites, num_pi_trajs=cfg.num_pi_trajs, iterations=cfg.iterations)
+    world = _make_tdmpc2_world_model(
+        observation_dim=OBS_DIM,
+        action_dim=ACTION_DIM,
+        latent_dim=cfg.latent_dim,
+        encoder_dim=cfg.enc_dim,
+        encoder_depth=cfg.enc_layers - 1,
+        mlp_dim=cfg.mlp_dim,
+        device=device,
+    )
+    prior = _make_tdmpc2_policy_prior(
+        latent_dim=cfg.latent_dim, action_dim=ACTION_DIM, mlp_dim=cfg.mlp_dim, device=device
+    )
+    q_ens = _make_tdmpc2_q_ensemble(
+        latent_dim=cfg.latent_dim, action_dim=ACTION_DIM, mlp_dim=cfg.mlp_dim, num_q=cfg.num_q, device=device
+    )
+    planner = TdMpc2Planner(
+        world,
+        prior,
+        q_ens,
+        horizon=cfg.horizon,
+        num_samples=cfg.num_samples,
+        num_elites=cfg.num_elites,
+        num_pi_trajs=cfg.num_pi_trajs,
+        iterations=cfg.iterations,
+    )
     loss = TdMpc2Loss(world, prior, q_ens, horizon=cfg.horizon)
     model_params = [*world.parameters(), *q_ens.q_params.values(True, True)]
     optim_model = torch.optim.Adam(model_params, lr=cfg.lr)
     optim_pi = torch.optim.Adam(prior.parameters(), lr=cfg.lr, eps=1e-5)
 
     def plan(num_envs):
-        td = TensorDict({"observation": torch.randn(num_envs, OBS_DIM, device=device),
-                         "is_init": torch.zeros(num_envs, 1, dtype=torch.bool, device=device)}, [num_envs])
+        td = TensorDict(
+            {
+                "observation": torch.randn(num_envs, OBS_DIM, device=device),
+                "is_init": torch.zeros(num_envs, 1, dtype=torch.bool, device=device),
+            },
+            [num_envs],
+        )
         return lambda: planner(td)
 
     h = cfg.horizon
-    batch = TensorDict({"observation": torch.randn(256, h, OBS_DIM), "action": torch.rand(256, h, ACTION_DIM) * 2 - 1,
-                        "next": {"observation": torch.randn(256, h, OBS_DIM), "reward": torch.randn(256, h, 1) * 0.01,
-                                 "terminated": torch.zeros(256, h, 1, dtype=torch.bool)}}, [256, h]).to(device)
+    batch = TensorDict(
+        {
+            "observation": torch.randn(256, h, OBS_DIM),
+            "action": torch.rand(256, h, ACTION_DIM) * 2 - 1,
+            "next": {
+                "observation": torch.randn(256, h, OBS_DIM),
+                "reward": torch.randn(256, h, 1) * 0.01,
+                "terminated": torch.zeros(256, h, 1, dtype=torch.bool),
+            },
+        },
+        [256, h],
+    ).to(device)
 
     def update():
         model_loss, meta = loss.model_loss(batch)
@@ -106,8 +152,13 @@ def main() -> None:
     parser.add_argument("--json", default=None)
     args = parser.parse_args()
     cfg = TdMpc2Config(model_size=args.model_size, compile=args.compile)
-    results = {"device": args.device, "model_size": args.model_size, "planning_s": {}, "updates_per_s": {},
-               "train_env_steps_per_s": {}}
+    results = {
+        "device": args.device,
+        "model_size": args.model_size,
+        "planning_s": {},
+        "updates_per_s": {},
+        "train_env_steps_per_s": {},
+    }
     for name, build in (("ours", ours), ("torchrl", torchrl_port)):
         plan, update = build(cfg, args.device)
         results["planning_s"][name] = {}
@@ -116,13 +167,16 @@ def main() -> None:
         update_s = timed(update, args.repeats)
         results["updates_per_s"][name] = 1.0 / update_s
         results["train_env_steps_per_s"][name] = {
-            e: e / (results["planning_s"][name][e] + e * update_s) for e in args.num_envs  # UTD 1, env cost excluded
+            e: e / (results["planning_s"][name][e] + e * update_s)
+            for e in args.num_envs  # UTD 1, env cost excluded
         }
-    print(f"{'E':>6} | {'ours plan (s)':>14} | {'torchrl plan (s)':>16} | {'ours steps/s':>12} | {'torchrl steps/s':>15}")
+    plan_s, steps_s, ups = results["planning_s"], results["train_env_steps_per_s"], results["updates_per_s"]
+    header = ("E", "ours plan s", "torchrl plan s", "ours steps/s", "torchrl steps/s")
+    print(" | ".join(f"{h:>15}" for h in header))
     for e in args.num_envs:
-        print(f"{e:>6} | {results['planning_s']['ours'][e]:>14.4f} | {results['planning_s']['torchrl'][e]:>16.4f} | "
-              f"{results['train_env_steps_per_s']['ours'][e]:>12.1f} | {results['train_env_steps_per_s']['torchrl'][e]:>15.1f}")
-    print(f"updates/s (batch 256): ours {results['updates_per_s']['ours']:.2f}, torchrl {results['updates_per_s']['torchrl']:.2f}")
+        row = (plan_s["ours"][e], plan_s["torchrl"][e], steps_s["ours"][e], steps_s["torchrl"][e])
+        print(f"{e:>15} | " + " | ".join(f"{v:>15.4f}" for v in row))
+    print(f"updates/s (batch 256): ours {ups['ours']:.2f}, torchrl {ups['torchrl']:.2f}")
     if args.json:
         atomic_write_text(args.json, json.dumps(results, indent=2))
 

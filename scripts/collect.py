@@ -1,4 +1,7 @@
-"""Record a trained agent's trajectories: `python scripts/collect.py checkpoint=RUN/checkpoints/best.pt episodes=250 out=DATA`.
+"""Record a trained agent's trajectories as a dataset.
+
+    python scripts/collect.py checkpoint=RUN/checkpoints/best.pt episodes=250 out=DATA
+
 
 Thin Hydra entry point (configs/collect.yaml); the work is `algos.collection.collect_dataset`.
 Load the result with `algos.replay.load_trajectory_dataset`, or train with `replay.seed_from=[DATA]`.
@@ -28,7 +31,8 @@ def main(cfg: DictConfig) -> None:
     )
     overall = result["summary"]["all"]
     print(
-        f"wrote {result['transitions']} transitions of {int(overall['episodes'])} episodes to {result['out']} "
+        f"wrote {result['transitions']} transitions of {int(overall['episodes'])} episodes"
+        f" to {result['out']} "
         f"(success rate {overall['success_rate']:.3f}, path ratio {overall['path_ratio']:.3f})"
     )
 

@@ -58,7 +58,7 @@ class SACConfig:
 
     @classmethod
     def from_dict(cls, values: dict[str, Any]) -> SACConfig:
-        """Build from a flat mapping (the `agent:` section of configs/algo/sac.yaml); unknown keys are errors."""
+        """Build from a flat mapping (`agent:` of configs/algo/sac.yaml); unknown keys are errors."""
         values = dict(values)
         network_names = {f.name for f in fields(NetworkSizes)}
         known = ({f.name for f in fields(cls)} - {"networks"}) | network_names
@@ -113,7 +113,9 @@ class SACAgent(Agent):
             ]
         )
         self.num_updates = 0
-        self._loss_fn = torch.compile(self.loss) if config.compile else self.loss
+        _ = sac.target_entropy  # SACLoss registers this buffer on first use: make state_dict keys stable
+        # Not a submodule attribute (it would duplicate the loss's parameters in state_dict).
+        self.__dict__["_loss_fn"] = torch.compile(self.loss) if config.compile else self.loss
 
     @property
     def sequence_length(self) -> int:

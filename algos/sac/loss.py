@@ -1,4 +1,6 @@
-"""Soft actor-critic loss over recurrent sub-trajectories (Haarnoja et al. 2018; R2D2 burn-in, Kapturowski et al. 2019).
+"""Soft actor-critic loss over recurrent sub-trajectories.
+
+SAC: Haarnoja et al. 2018; sequence replay with stored state and burn-in: R2D2, Kapturowski et al. 2019.
 
 TorchRL's `SACLoss` computes the per-transition terms (twin-Q TD loss with target critics, actor
 loss, learned entropy coefficient with target entropy -|A|); this module feeds it embeddings that a
@@ -33,7 +35,7 @@ MASK_KEY = ("collector", "mask")
 
 
 class RecurrentSACLoss(LossModule):
-    """`SACLoss` on LSTM embeddings of [B, T] sub-trajectories; returns "loss_qvalue", "loss_actor", "loss_alpha"."""
+    """`SACLoss` on LSTM embeddings of [B, T] sub-trajectories: "loss_qvalue", "loss_actor", "loss_alpha"."""
 
     def __init__(
         self,

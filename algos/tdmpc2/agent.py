@@ -30,7 +30,7 @@ MODEL_LOSS_KEYS = ("loss_consistency", "loss_reward", "loss_value", "loss_termin
 
 
 class TdMpc2Agent(Agent):
-    """TD-MPC2 for `obs_dim`-dimensional observations, `action_dim` actions in [-1, 1] and `num_tasks` tasks."""
+    """TD-MPC2 for `obs_dim` observations, `action_dim` actions in [-1, 1] and `num_tasks` tasks."""
 
     recurrent_keys = (HIDDEN_KEY, CELL_KEY, PLAN_MEAN_KEY)
 

@@ -142,7 +142,7 @@ class TdMpc2Loss(LossModule):
         real = self._gather(row_mask, rows) & (start[:, None] + steps < num_rows)
         done = self._gather(batch["next", "done"].reshape(num_samples, num_rows), rows).float()
         started = self._gather(is_init, rows).float()
-        # transition t stays in the window's episode iff no done before it and no episode start after the first
+        # transition t is in the window's episode iff no done before it and no episode start after row 0
         broken = torch.cat([torch.zeros_like(done[:, :1]), done[:, :-1] + started[:, 1:]], dim=1)
         valid = ((torch.cumsum(broken, dim=1) == 0) & real).float()
         return rows, window, next_window, valid
@@ -217,7 +217,7 @@ class TdMpc2Loss(LossModule):
         )
 
     def _policy_loss(self, zs: torch.Tensor, task: torch.Tensor, valid: torch.Tensor):
-        """-(Q / running scale + entropy_coef * scaled entropy), rho^t weighted, on detached latents [B, H+1, L]."""
+        """-(Q / running scale + entropy_coef * scaled entropy), rho^t weighted, on detached [B, H+1, L]."""
         model, cfg = self.world_model, self.cfg
         task_vec = model.task_vector(task)
         task_vec = None if task_vec is None else task_vec.detach().unsqueeze(1).expand(-1, zs.shape[1], -1)

@@ -46,6 +46,6 @@ def two_hot_inv(logits: torch.Tensor, vmin: float, vmax: float, num_bins: int) -
 def soft_cross_entropy(
     logits: torch.Tensor, target: torch.Tensor, vmin: float, vmax: float, num_bins: int
 ) -> torch.Tensor:
-    """Cross-entropy [..., 1] between logits [..., num_bins] and the two-hot code of scalar targets [..., 1]."""
+    """Cross-entropy [..., 1] of logits [..., num_bins] against two-hot codes of targets [..., 1]."""
     log_probs = F.log_softmax(logits, dim=-1)
     return -(two_hot(target, vmin, vmax, num_bins) * log_probs).sum(-1, keepdim=True)

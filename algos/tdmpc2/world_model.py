@@ -77,7 +77,7 @@ class WorldModel(nn.Module):
             masks = torch.as_tensor(cfg.action_masks, dtype=torch.float32)
             if masks.shape != (num_tasks, action_dim) or not ((masks == 0) | (masks == 1)).all():
                 raise ValueError(
-                    f"tdmpc2.action_masks must be a {num_tasks} x {action_dim} list of 0/1, got {cfg.action_masks!r}"
+                    f"tdmpc2.action_masks must be {num_tasks} x {action_dim} of 0/1, got {cfg.action_masks!r}"
                 )
             if (masks.sum(-1) == 0).any():
                 raise ValueError(
@@ -112,7 +112,7 @@ class WorldModel(nn.Module):
         state: tuple[torch.Tensor, torch.Tensor],
         is_init: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """One LSTM step on observations [B, obs_dim]; the state is zeroed first where `is_init` [B] is True."""
+        """One LSTM step on observations [B, obs_dim]; the state is zeroed first where `is_init` [B]."""
         hidden, cell = state
         if is_init is not None:
             keep = (~is_init.reshape(-1, 1).bool()).to(hidden.dtype)
@@ -154,7 +154,7 @@ class WorldModel(nn.Module):
     def pi(
         self, z: torch.Tensor, task_vec: torch.Tensor | None, mask: torch.Tensor | None = None
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Sample the squashed Gaussian prior; returns (action, mean action, log_prob [..., 1], scaled entropy).
+        """Sample the squashed Gaussian prior: (action, mean action, log_prob [..., 1], scaled entropy).
 
         Masked action dimensions are 0 and excluded from the log-probability; the entropy is scaled by
         the number of valid dimensions (TD-MPC2's multi-task convention).
@@ -201,7 +201,7 @@ class WorldModel(nn.Module):
         reduction: str = "avg",
         source: str = "online",
     ) -> torch.Tensor:
-        """Two random heads decoded to values [..., 1], reduced by "min" (TD targets) or "avg" (policy, planning)."""
+        """Two random heads decoded to values [..., 1], reduced by "min" (TD targets) or "avg"."""
         cfg = self.cfg
         logits = self.q_logits(z, action, task_vec, source)
         pair = torch.randperm(cfg.num_q, device=logits.device)[:2]

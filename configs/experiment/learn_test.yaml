@@ -1,7 +1,8 @@
 # @package _global_
 # The CI learning check (tests/algos/test_learning.py): one patient, task A3R started within
 # 40 mm of the target, 20-step episodes, small networks and many updates per step, so that a few
-# thousand exploration steps suffice for SAC to beat random actions clearly.
+# thousand exploration steps suffice for SAC to beat random actions clearly. Measured (CPU, seed 0):
+# 32 fixed episodes, success 0.41 (trained, 2000 steps) vs 0.03 (random actions).
 task: A3R
 env:
   num_envs: 8
@@ -10,8 +11,8 @@ env:
     max_steps: 20
     max_start_target_path_mm: 40.0
 algo:
-  heatup_steps: 400
-  updates_per_step: 0.25
+  heatup_steps: 240
+  updates_per_step: 0.3
   batch_size: 16
   agent:
     lstm_hidden_size: 32
@@ -24,7 +25,7 @@ algo:
     horizon: 8
     gamma: 0.95
 training:
-  total_steps: 3200
+  total_steps: 2000
   steps_per_collect: 10
   eval_every_steps: 100000
   eval_episodes: 32

@@ -26,5 +26,6 @@ def test_sac_beats_random_actions_on_short_a3r(tmp_path):
     lead = trained["success_rate"] - random["success_rate"]
     assert lead >= MARGIN, (
         f"trained success rate {trained['success_rate']:.3f} vs random {random['success_rate']:.3f}: "
-        f"lead {lead:.3f}, expected >= {MARGIN} (path ratio {trained['path_ratio']:.3f} vs {random['path_ratio']:.3f})"
+        f"lead {lead:.3f}, expected >= {MARGIN} "
+        f"(path ratio {trained['path_ratio']:.3f} vs {random['path_ratio']:.3f})"
     )

@@ -22,7 +22,7 @@ E, OBS = 3, 30
 
 
 def collector_batch(start, steps, episode_length=7):
-    """[E, steps] like a collector: "observation" holds the global step t, episodes end every `episode_length`."""
+    """[E, steps] like a collector: "observation" holds step t, episodes end every `episode_length`."""
     t = torch.arange(start, start + steps, dtype=torch.float32).expand(E, steps).clone()
     t = t + 1000 * torch.arange(E)[:, None]  # env id in the thousands
     local = torch.arange(start, start + steps).expand(E, steps)
@@ -146,3 +146,13 @@ def test_bad_buffer_options_are_named():
         make_replay_buffer(100, 2, 4, 8, storage="disk")
     with pytest.raises(ValueError, match="capacity = 3"):
         make_replay_buffer(3, 2, 4, 8)
+
+
+def test_memmap_storage_holds_the_same_data(tmp_path):
+    buffer = make_replay_buffer(60, E, 4, 16, storage="memmap", scratch_dir=tmp_path / "mm")
+    buffer.extend(transitions_for_replay(collector_batch(0, 10)))
+    assert list((tmp_path / "mm").rglob("*.memmap")), "memmap storage wrote no files"
+    memory = make_replay_buffer(60, E, 4, 16)
+    memory.extend(transitions_for_replay(collector_batch(0, 10)))
+    assert torch.equal(buffer[:]["observation"], memory[:]["observation"]), "memmap and memory buffers differ"
+    check_slices(sample_sequences(buffer, 4))

@@ -59,7 +59,7 @@ def test_checkpoint_round_trip(tmp_path):
     ckpt = torch.load(path, weights_only=False)
     restored.load_state_dict(ckpt["model"])
     restored.load_optimizer_state(ckpt["optim"])
-    for (name, a), b in zip(agent.state_dict().items(), restored.state_dict().values()):
+    for (name, a), b in zip(agent.state_dict().items(), restored.state_dict().values(), strict=True):
         assert torch.equal(a, b), f"{name} differs after the round trip"
     assert restored.update_count == 3 and restored.loss_module.scale.value == agent.loss_module.scale.value
     # identical continuation: same seed -> same next update

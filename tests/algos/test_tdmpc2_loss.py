@@ -1,4 +1,4 @@
-"""TD-MPC2's loss and world model (`algos/tdmpc2/loss.py`, `world_model.py`): multi-task, masks, termination."""
+"""TD-MPC2's loss and world model (`algos/tdmpc2/loss.py`, `world_model.py`): tasks, masks, termination."""
 
 import pytest
 import torch

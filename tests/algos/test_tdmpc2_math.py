@@ -1,4 +1,4 @@
-"""Symlog / two-hot regression and the layers of TD-MPC2 (`algos/tdmpc2/math.py`, `algos/tdmpc2/layers.py`)."""
+"""Symlog / two-hot regression and TD-MPC2's layers (`algos/tdmpc2/math.py`, `algos/tdmpc2/layers.py`)."""
 
 import torch
 

@@ -1,4 +1,4 @@
-"""The training loop (`algos/training.py`) through `scripts/train.py`: smoke run, kill -9 + resume, bad configs."""
+"""The training loop (`algos/training.py`) via `scripts/train.py`: smoke, kill -9 + resume, bad configs."""
 
 import os
 import signal
@@ -165,3 +165,10 @@ def test_bad_config_values_are_named(tmp_path, override, message):
         settings_from_config(cfg)
         env_config_from_config(cfg)
     assert message in str(info.value), f"error {str(info.value)!r} does not contain {message!r}"
+
+
+def test_task_all_is_multi_task_and_a_single_task_uses_all_patients(tmp_path):
+    multi = env_config_from_config(compose_config([f"run_dir={tmp_path}", "task=all"]))
+    assert multi.tasks == ("A1", "A2L", "A2R", "A3L", "A3R"), multi.tasks
+    single = env_config_from_config(compose_config([f"run_dir={tmp_path}", "task=A1"]))
+    assert single.tasks == ("A1",) and len(single.patients) == 10, (single.tasks, single.patients)

@@ -16,7 +16,7 @@ def make_agent(burn_in=2, horizon=4, encoding="onehot"):
 
 
 def rollout(agent, steps, num_envs=3, seed=0):
-    """Run the collection path step by step on random observations: a [E, steps] batch as the buffer stores it."""
+    """The collection path run step by step on random observations: [E, steps], as the buffer stores it."""
     gen = torch.Generator().manual_seed(seed)
     policy = agent.policy(explore=True)
     h = torch.zeros(num_envs, 1, 16)

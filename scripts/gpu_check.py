@@ -1,0 +1,95 @@
+"""GPU self-check: the rod reference cases on CUDA, and CPU/CUDA parity, as a pass/fail table.
+
+The GPU machine may lack Warp's CPU compiler, so parity is checked against a CPU reference file
+made beforehand on any CPU machine:
+
+    python scripts/gpu_check.py --write-cpu-reference parity_cpu.npz          # on a CPU machine
+    python scripts/gpu_check.py --device cuda:0 --cpu-reference parity_cpu.npz --json out.json
+
+Parity scenario: four environments (patients P01/P02, the env's seeded episodes), 100 steps of a
+fixed gentle action sequence; the wire and catheter node positions must agree to float32 level.
+"""
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+from envs.config import EnvConfig  # noqa: E402
+from envs.io_utils import atomic_write_bytes, atomic_write_text  # noqa: E402
+from envs.thrombonav_env import ACTION_DIM, ThromboNavEnv  # noqa: E402
+
+PARITY_STEPS = 100
+PARITY_TOLERANCE_MM = 1e-2
+
+
+def parity_actions() -> np.ndarray:
+    rng = np.random.default_rng(12345)
+    actions = rng.uniform(-0.3, 1.0, size=(PARITY_STEPS, 4, ACTION_DIM)).astype(np.float32)
+    actions[:, :, [1, 3]] *= 0.3  # mostly pushing, a little rotation
+    return actions
+
+
+def run_parity(device: str) -> tuple[np.ndarray, np.ndarray]:
+    env = ThromboNavEnv(batch_size=[4], device=device, config=EnvConfig(patients=("P01", "P02")), seed=7)
+    td = env.reset()
+    tips = []
+    for action in parity_actions():
+        td["action"] = torch.as_tensor(action, device=env.device)
+        td = env.step(td)["next"]
+        tips.append(env.sim.wire_tip().cpu().numpy())
+    return np.stack(tips), env.sim.x.cpu().numpy()
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--device", default="cuda:0")
+    parser.add_argument("--write-cpu-reference", type=Path)
+    parser.add_argument("--cpu-reference", type=Path)
+    parser.add_argument("--json", type=Path)
+    parser.add_argument("--skip-cases", action="store_true")
+    args = parser.parse_args()
+
+    if args.write_cpu_reference:
+        tips, x = run_parity("cpu")
+        import io
+
+        buf = io.BytesIO()
+        np.savez_compressed(buf, tips=tips, x=x)
+        atomic_write_bytes(args.write_cpu_reference, buf.getvalue())
+        print(f"wrote {args.write_cpu_reference}: tips {tips.shape}, nodes {x.shape}")
+        return 0
+
+    from envs.rod_validation import WALL_CASES
+    from kernels.reference_cases import BEAM_CASES, set_device
+
+    rows = []
+    if not args.skip_cases:
+        set_device(args.device)
+        for name, case in {**BEAM_CASES, **WALL_CASES}.items():
+            r = case()
+            rows.append({"check": name, "error": r.error, "tolerance": r.tolerance, "passed": r.passed})
+    if args.cpu_reference:
+        ref = np.load(args.cpu_reference)
+        tips, x = run_parity(args.device)
+        tip_err = float(np.max(np.abs(tips - ref["tips"])))
+        node_err = float(np.max(np.abs(x - ref["x"])))
+        for name, err in (("parity_wire_tip_100_steps_mm", tip_err), ("parity_all_nodes_final_mm", node_err)):
+            rows.append({"check": name, "error": err, "tolerance": PARITY_TOLERANCE_MM, "passed": err <= PARITY_TOLERANCE_MM})
+    name = torch.cuda.get_device_name(0) if torch.cuda.is_available() else "cpu"
+    print(f"GPU self-check on {name} ({args.device})")
+    print(f"{'check':36s} {'error':>12s} {'tolerance':>10s}  result")
+    for r in rows:
+        print(f"{r['check']:36s} {r['error']:12.4g} {r['tolerance']:10.3g}  {'PASS' if r['passed'] else 'FAIL'}")
+    if args.json:
+        atomic_write_text(args.json, json.dumps({"device": name, "rows": rows}, indent=1) + "\n")
+    return 0 if all(r["passed"] for r in rows) else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

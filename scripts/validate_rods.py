@@ -1,0 +1,50 @@
+"""Run every rod reference case and print a table (the README shows it).
+
+    python scripts/validate_rods.py [--json PATH] [--device cpu] [--with-convergence]
+
+Cases: analytic beams and the elastica (`kernels/reference_cases.py`), channels and friction
+against vessel walls (`envs/rod_validation.py`), and the PyElastica cross-check
+(`kernels/elastica_crosscheck.py`). `--json` writes a list of {"case", "error", "tolerance",
+"passed"}. The exit code is non-zero if any case fails.
+"""
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from envs.io_utils import atomic_write_text  # noqa: E402
+from envs.rod_validation import WALL_CASES  # noqa: E402
+from kernels.reference_cases import BEAM_CASES, set_device  # noqa: E402
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--json", type=Path)
+    parser.add_argument("--device", default="cpu")
+    parser.add_argument("--skip-crosscheck", action="store_true", help="skip the (slow) PyElastica cases")
+    args = parser.parse_args()
+    set_device(args.device)
+    cases = {**BEAM_CASES, **WALL_CASES}
+    if not args.skip_crosscheck:
+        from kernels.elastica_crosscheck import CROSSCHECK_CASES
+
+        cases.update({f"pyelastica_{k}": v for k, v in CROSSCHECK_CASES.items()})
+    rows = []
+    print(f"{'case':40s} {'error':>10s} {'tolerance':>10s}  result    seconds")
+    for name, case in cases.items():
+        start = time.perf_counter()
+        r = case()
+        rows.append({"case": name, "error": r.error, "tolerance": r.tolerance, "passed": r.passed})
+        verdict = "PASS" if r.passed else "FAIL"
+        print(f"{name:40s} {r.error:10.3g} {r.tolerance:10.3g}  {verdict:6s} {time.perf_counter() - start:8.1f}  {r.detail}")
+    if args.json:
+        atomic_write_text(args.json, json.dumps(rows, indent=1) + "\n")
+    return 0 if all(r["passed"] for r in rows) else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
