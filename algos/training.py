@@ -268,7 +268,7 @@ def train(cfg: dict[str, Any]) -> dict[str, Any]:
     checkpoints = CheckpointManager(run_dir / "checkpoints")
     counters = Counters(next_eval_step=settings.eval_every_steps)
     random_policy = RandomPolicy(ACTION_DIM, seed=settings.seed + 1)
-    resumed_from = None
+    resumed_from, seeded_transitions = None, 0
     if cfg.get("resume", False) and checkpoints.has_latest():
         saved = checkpoints.load_latest(buffer)
         restore(saved, agent, env, random_policy, counters, algo_name, num_envs)
@@ -281,7 +281,7 @@ def train(cfg: dict[str, Any]) -> dict[str, Any]:
                 file=sys.stderr,
             )
         for path in (cfg.get("replay", {}) or {}).get("seed_from", []) or []:
-            seed_buffer_from(buffer, path, num_envs, replay_keys)
+            seeded_transitions += seed_buffer_from(buffer, path, num_envs, replay_keys)
 
     logger_cfg = dict(cfg.get("logger", {}) or {})
     logger = RunLogger(
@@ -291,6 +291,8 @@ def train(cfg: dict[str, Any]) -> dict[str, Any]:
         console=bool(logger_cfg.get("console", True)),
         resume_step=resumed_from,
     )
+    if seeded_transitions:
+        logger.log({"run/seeded_transitions": seeded_transitions}, counters.env_steps)
     if resumed_from is not None:
         logger.log(
             {"run/resumed_from_env_steps": resumed_from, "run/replay_transitions": len(buffer)}, resumed_from

@@ -22,6 +22,8 @@ from kernels.sdf import SdfField, sdf_eval
 
 wp.set_module_options({"enable_backward": False})
 
+UNKNOWN_GAP = wp.constant(wp.float64(-1.0e30))  # "no valid wall query yet": forces one
+
 BAND = 8  # scalar half-bandwidth of the 3-DOF-per-node system: bending couples node i with i +/- 2
 F0 = wp.constant(wp.float64(0.0))
 F1 = wp.constant(wp.float64(1.0))
@@ -263,7 +265,7 @@ def place_kinematic_nodes(
     phi: wp.array2d(dtype=wp.float64),
     force: wp.array2d(dtype=wp.float32),
     node_class: wp.array2d(dtype=wp.int32),
-    wall_gap: wp.array2d(dtype=wp.float64),
+    wall_qgap: wp.array2d(dtype=wp.float64),
 ):
     """Nodes in the sheath follow the insertion axis; guidewire nodes inside the catheter follow its centreline."""
     e, g = wp.tid()
@@ -278,7 +280,7 @@ def place_kinematic_nodes(
         phi[e, g] = base_roll[e, dev]
         force[e, g] = wp.float32(0.0)
         node_class[e, g] = 0
-        wall_gap[e, g] = wp.float64(1.0e6)
+        wall_qgap[e, g] = UNKNOWN_GAP
         return
     slaved = dev == 1 and chain_info[e, 2] > 0 and (g - n_cath) < chain_info[e, 6]
     was_slaved = node_class[e, g] == 1
@@ -295,7 +297,7 @@ def place_kinematic_nodes(
         a = wp.clamp((s - node_s[j]) / (node_s[j + 1] - node_s[j]), F0, F1)
         v[e, g] = v[e, j] * (F1 - a) + v[e, j + 1] * a
         force[e, g] = wp.float32(0.0)
-        wall_gap[e, g] = wp.float64(1.0e6)
+        wall_qgap[e, g] = UNKNOWN_GAP
 
 
 @wp.kernel
@@ -322,10 +324,13 @@ def gather_chain(
     ch_force0: wp.array2d(dtype=wp.float64),
     ch_fext: wp.array2d(dtype=wp.vec3d),
     predict_dt: wp.float64,
-    wall_gap: wp.array2d(dtype=wp.float64),
+    wall_qgap: wp.array2d(dtype=wp.float64),
     wall_normal: wp.array2d(dtype=wp.vec3d),
+    wall_qpos: wp.array2d(dtype=wp.vec3d),
     ch_gap: wp.array2d(dtype=wp.float64),
     ch_normal: wp.array2d(dtype=wp.vec3d),
+    ch_qpos: wp.array2d(dtype=wp.vec3d),
+    ch_qgap: wp.array2d(dtype=wp.float64),
 ):
     e, p = wp.tid()
     n = chain_info[e, 0]
@@ -346,8 +351,13 @@ def gather_chain(
     ch_depth[e, p] = depth
     ch_force0[e, p] = wp.float64(force[e, g])
     ch_fext[e, p] = ext_force[e, g]
-    ch_gap[e, p] = wall_gap[e, g]  # the wall seen at the end of the last sub-step (same positions)
     ch_normal[e, p] = wall_normal[e, g]
+    ch_qpos[e, p] = wall_qpos[e, g]
+    ch_qgap[e, p] = wall_qgap[e, g]
+    if wall_qgap[e, g] == UNKNOWN_GAP:
+        ch_gap[e, p] = wp.float64(1.0e6)  # not queried since it entered the chain: no contact yet
+    else:
+        ch_gap[e, p] = wall_qgap[e, g] - wp.length(x[e, g] - wall_qpos[e, g])  # 1-Lipschitz lower bound
     free = int(1)
     if p < chain_info[e, 5]:
         free = 0
@@ -786,8 +796,11 @@ def finish_substep(
     v: wp.array2d(dtype=wp.vec3d),
     force: wp.array2d(dtype=wp.float32),
     ch_projected: wp.array2d(dtype=wp.int32),
-    wall_gap: wp.array2d(dtype=wp.float64),
+    ch_qpos: wp.array2d(dtype=wp.vec3d),
+    ch_qgap: wp.array2d(dtype=wp.float64),
+    wall_qgap: wp.array2d(dtype=wp.float64),
     wall_normal: wp.array2d(dtype=wp.vec3d),
+    wall_qpos: wp.array2d(dtype=wp.vec3d),
 ):
     """Projection of excess penetration, velocities, contact forces and fault flags.
 
@@ -814,8 +827,12 @@ def finish_substep(
     x[e, g] = q
     v[e, g] = vel
     force[e, g] = wp.float32(ch_fn[e, p])
-    wall_gap[e, g] = wp.max(gap, -max_penetration)
     wall_normal[e, g] = ch_normal[e, p]
+    wall_qpos[e, g] = ch_qpos[e, p]
+    wall_qgap[e, g] = ch_qgap[e, p]
+    if ch_projected[e, p] == 1:
+        wall_qpos[e, g] = q
+        wall_qgap[e, g] = -max_penetration
 
 
 @wp.kernel
@@ -841,7 +858,7 @@ def place_along_route(
     phi: wp.array2d(dtype=wp.float64),
     force: wp.array2d(dtype=wp.float32),
     node_class: wp.array2d(dtype=wp.int32),
-    wall_gap: wp.array2d(dtype=wp.float64),
+    wall_qgap: wp.array2d(dtype=wp.float64),
 ):
     """Lay every inserted node on the route polyline at its depth (straight past the route's end)."""
     e, g = wp.tid()
@@ -855,7 +872,7 @@ def place_along_route(
     phi[e, g] = F0
     force[e, g] = wp.float32(0.0)
     node_class[e, g] = 2
-    wall_gap[e, g] = wp.float64(1.0e6)
+    wall_qgap[e, g] = UNKNOWN_GAP
     m = route_count[e]
     if depth <= F0 or m < 2:
         return
@@ -870,13 +887,21 @@ def query_walls(
     chain_info: wp.array2d(dtype=wp.int32),
     patient: wp.array(dtype=wp.int32),
     scale: wp.array2d(dtype=wp.float32),
+    skip_margin: wp.float64,
     ch_x: wp.array2d(dtype=wp.vec3d),
     ch_free: wp.array2d(dtype=wp.int32),
     ch_radius: wp.array2d(dtype=wp.float64),
     ch_gap: wp.array2d(dtype=wp.float64),
     ch_normal: wp.array2d(dtype=wp.vec3d),
+    ch_qpos: wp.array2d(dtype=wp.vec3d),
+    ch_qgap: wp.array2d(dtype=wp.float64),
 ):
-    """Wall clearance (SDF distance minus device radius; < 0 = penetrating) and outward normal per free node."""
+    """Wall clearance (SDF distance minus device radius; < 0 = penetrating) and outward normal per free node.
+
+    The field is 1-Lipschitz, so the clearance at x is at least the clearance at the last queried
+    point minus the distance moved since. While that bound exceeds `skip_margin` the node cannot
+    touch a wall and is not queried again (most of a device sits far from the aortic wall).
+    """
     e, p = wp.tid()
     if p >= chain_info[e, 0]:
         return
@@ -884,9 +909,16 @@ def query_walls(
         ch_gap[e, p] = wp.float64(1.0e6)
         return
     q = ch_x[e, p]
+    bound = ch_qgap[e, p] - wp.length(q - ch_qpos[e, p])
+    if bound > skip_margin:
+        ch_gap[e, p] = bound
+        return
     r = sdf_eval(field, patient[e], scale[e, 0], scale[e, 1], wp.vec3(wp.float32(q[0]), wp.float32(q[1]), wp.float32(q[2])))
-    ch_gap[e, p] = -wp.float64(r[3]) - ch_radius[e, p]
+    gap = -wp.float64(r[3]) - ch_radius[e, p]
+    ch_gap[e, p] = gap
     ch_normal[e, p] = wp.vec3d(wp.float64(r[0]), wp.float64(r[1]), wp.float64(r[2]))
+    ch_qpos[e, p] = q
+    ch_qgap[e, p] = gap
 
 
 @wp.kernel
@@ -906,6 +938,8 @@ def refine_projection(
     fault: wp.array(dtype=wp.int32),
     x: wp.array2d(dtype=wp.vec3d),
     v: wp.array2d(dtype=wp.vec3d),
+    wall_qpos: wp.array2d(dtype=wp.vec3d),
+    wall_qgap: wp.array2d(dtype=wp.float64),
 ):
     """Repeat the wall projection on the final positions: one first-order step can fall short on
     curved or blended walls, so re-query and project again until within `max_penetration`."""
@@ -926,3 +960,5 @@ def refine_projection(
     if moved == 1:
         x[e, g] = q
         v[e, g] = (q - ch_x0[e, p]) / dt
+        wall_qpos[e, g] = q
+        wall_qgap[e, g] = -max_penetration

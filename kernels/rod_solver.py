@@ -75,6 +75,7 @@ class RodSolverConfig:
     junction_fraction: float = 0.25  # a wire node closer than this x spacing beyond the catheter tip stays slaved
     max_node_step_mm: float = 1.0  # trust region of one Newton step (no node jumps through a wall)
     max_penetration_mm: float = 0.05  # deeper penetration is projected out at the end of each sub-step
+    wall_skip_margin_mm: float = 0.5  # nodes provably farther than this from every wall skip the SDF query
 
     def __post_init__(self) -> None:
         checks = [
@@ -88,6 +89,7 @@ class RodSolverConfig:
             ("junction_fraction", 0 <= self.junction_fraction < 1, "in [0, 1)"),
             ("max_node_step_mm", self.max_node_step_mm > 0, "> 0"),
             ("max_penetration_mm", self.max_penetration_mm >= 0, ">= 0"),
+            ("wall_skip_margin_mm", self.wall_skip_margin_mm >= 0, ">= 0"),
         ]
         for name, ok, valid in checks:
             if not ok:
@@ -159,7 +161,8 @@ class RodState:
     base_roll: wp.array  # (E, 2) float64, proximal rotation per device, rad
     fault: wp.array  # (E,) int32, 1 = diverged, reset me
     node_class: wp.array  # (E, nodes) int32: 0 in the sheath, 1 wire inside the catheter, 2 free
-    wall_gap: wp.array  # (E, nodes) float64, wall clearance at the last sub-step's end, mm
+    wall_qgap: wp.array  # (E, nodes) float64, wall clearance (mm) where the wall was last queried
+    wall_qpos: wp.array  # (E, nodes) vec3d, that query point
     wall_normal: wp.array  # (E, nodes) vec3d, outward wall normal there
 
     @property
@@ -224,7 +227,8 @@ class RodSolver:
         self.ch_radius, self.ch_force0, self.ch_B, self.ch_gap, self.ch_fn = (z((e, n), wp.float64) for _ in range(5))
         self.ch_free = z((e, n), wp.int32)
         self.ch_projected = z((e, n), wp.int32)
-        self.ch_fext, self.ch_d1, self.ch_dtbar, self.ch_normal = (z((e, n), wp.vec3d) for _ in range(4))
+        self.ch_fext, self.ch_d1, self.ch_dtbar, self.ch_normal, self.ch_qpos = (z((e, n), wp.vec3d) for _ in range(5))
+        self.ch_qgap = z((e, n), wp.float64)
         self.tw_grad, self.tw_hess, self.tw_c, self.tw_d = (z((e, n), wp.float64) for _ in range(4))
         self.band = z((e, 3 * n, K.BAND + 1), wp.float64)
         self.rhs = z((e, 3 * n), wp.float64)
@@ -241,7 +245,8 @@ class RodSolver:
             base_roll=wp.zeros((e, 2), dtype=wp.float64, device=dev),
             fault=wp.zeros(e, dtype=wp.int32, device=dev),
             node_class=wp.zeros((e, n), dtype=wp.int32, device=dev),
-            wall_gap=wp.full((e, n), 1.0e6, dtype=wp.float64, device=dev),
+            wall_qgap=wp.full((e, n), -1.0e30, dtype=wp.float64, device=dev),
+            wall_qpos=wp.zeros((e, n), dtype=wp.vec3d, device=dev),
             wall_normal=wp.zeros((e, n), dtype=wp.vec3d, device=dev),
         )
 
@@ -321,7 +326,7 @@ class RodSolver:
                 state.phi,
                 state.contact_force,
                 state.node_class,
-                state.wall_gap,
+                state.wall_qgap,
             ],
             device=dev,
         )
@@ -356,7 +361,7 @@ class RodSolver:
                 state.phi,
                 state.contact_force,
                 state.node_class,
-                state.wall_gap,
+                state.wall_qgap,
             ],
             device=md.device,
         )
@@ -374,11 +379,14 @@ class RodSolver:
                 self.chain_info,
                 scene.patient,
                 scene.scale,
+                wp.float64(self.config.wall_skip_margin_mm),
                 self.ch_x,
                 self.ch_free,
                 self.ch_radius,
                 self.ch_gap,
                 self.ch_normal,
+                self.ch_qpos,
+                self.ch_qgap,
             ],
             device=self.model.device,
         )
@@ -422,10 +430,13 @@ class RodSolver:
                 self.ch_force0,
                 self.ch_fext,
                 wp.float64(0.0),
-                state.wall_gap,
+                state.wall_qgap,
                 state.wall_normal,
+                state.wall_qpos,
                 self.ch_gap,
                 self.ch_normal,
+                self.ch_qpos,
+                self.ch_qgap,
             ],
             device=dev,
         )
@@ -514,8 +525,11 @@ class RodSolver:
                 state.v,
                 state.contact_force,
                 self.ch_projected,
-                state.wall_gap,
+                self.ch_qpos,
+                self.ch_qgap,
+                state.wall_qgap,
                 state.wall_normal,
+                state.wall_qpos,
             ],
             device=dev,
         )
@@ -539,6 +553,8 @@ class RodSolver:
                     state.fault,
                     state.x,
                     state.v,
+                    state.wall_qpos,
+                    state.wall_qgap,
                 ],
                 device=dev,
             )

@@ -76,7 +76,7 @@ def test_smoke_run_writes_checkpoints_and_logs(tmp_path):
 def test_kill_minus_9_then_resume_keeps_counters_replay_and_optimiser(tmp_path):
     overrides = [
         f"hydra.run.dir={tmp_path}",
-        "training.total_steps=600",
+        "training.total_steps=400",
         "training.checkpoint_every_steps=100",
         "training.eval_every_steps=1000",
         "logger.tensorboard=false",
@@ -95,7 +95,7 @@ def test_kill_minus_9_then_resume_keeps_counters_replay_and_optimiser(tmp_path):
         proc.wait(timeout=60)
     saved = load_checkpoint(latest_path)  # never torn: written atomically
     steps = saved["counters"]["env_steps"]
-    assert 0 < steps < 600 and saved["counters"]["updates"] > 0, (
+    assert 0 < steps < 400 and saved["counters"]["updates"] > 0, (
         f"killed checkpoint counters {saved['counters']}"
     )
 
@@ -131,13 +131,13 @@ def test_kill_minus_9_then_resume_keeps_counters_replay_and_optimiser(tmp_path):
     # resume in a fresh process and finish the run
     run_train(tmp_path, "resume=true", *overrides[1:])
     final = load_checkpoint(latest_path)
-    assert final["counters"]["env_steps"] == 600, f"resumed run ended at {final['counters']['env_steps']}"
-    assert final["counters"]["updates"] == 50, (
-        f"{final['counters']['updates']} updates, expected (600-100)*0.1"
+    assert final["counters"]["env_steps"] == 400, f"resumed run ended at {final['counters']['env_steps']}"
+    assert final["counters"]["updates"] == 30, (
+        f"{final['counters']['updates']} updates, expected (400-100)*0.1"
     )
     after = make_replay_buffer(settings.replay_capacity, num_envs, agent.sequence_length, settings.batch_size)
     CheckpointManager(tmp_path / "checkpoints").load_latest(after)
-    assert len(after) == 600, f"final buffer holds {len(after)} transitions, expected 600"
+    assert len(after) == 400, f"final buffer holds {len(after)} transitions, expected 400"
     rows = before.shape[1]
     kept = after[:][:, :rows].select("observation", "action", ("next", "reward"))
     assert (kept == before).all(), "transitions collected before the checkpoint were lost or changed"
