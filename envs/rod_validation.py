@@ -123,7 +123,10 @@ def friction_resistance() -> CaseResult:
     offset = TUBE_RADIUS_MM - wire.outer_radius_mm
     vasc = channel_vasculature(None)
     bench, _ = _channel_bench(
-        vasc, RodSolverConfig(friction=mu), wire=wire, catheter=uniform_device(neuron_max_088(), 300.0, 31),
+        vasc,
+        RodSolverConfig(friction=mu),
+        wire=wire,
+        catheter=uniform_device(neuron_max_088(), 300.0, 31),
         start=(0.0, -offset, 0.0),
     )
     route = np.array([[0.0, -offset, 0.0], [0.0, -offset, 400.0]])

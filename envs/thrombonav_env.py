@@ -97,9 +97,7 @@ class ThromboNavEnv(EnvBase):
         self.sim = simulator or BatchSimulator(
             self.patients, self.num_envs, self.device, config.rod, scale_range=config.scale_range
         )
-        self._projected_lumen = [
-            np.concatenate([v.points_mm for v in vasc.vessels.values()]) for vasc in self.patients
-        ]
+        self._projected_lumen = [np.concatenate([v.points_mm for v in vasc.vessels.values()]) for vasc in self.patients]
         self._make_specs()
         self._allocate()
         self._set_seed(seed)
@@ -206,9 +204,7 @@ class ThromboNavEnv(EnvBase):
             if limit is None:
                 return start, target
             finder = Pathfinder.for_vasculature(vasc)
-            path_mm = float(
-                finder.path_length_between(start.vessel, start.arc_mm, target.vessel, target.arc_mm)[0]
-            )
+            path_mm = float(finder.path_length_between(start.vessel, start.arc_mm, target.vessel, target.arc_mm)[0])
             if path_mm <= limit:
                 return start, target
         raise ValueError(

@@ -69,8 +69,16 @@ def uniform_device(base: DeviceSpec, length_mm: float, num_nodes: int, **kw) -> 
 class Bench:
     """One environment with devices along the +x axis from the origin, and no walls unless given."""
 
-    def __init__(self, catheter: DeviceSpec, wire: DeviceSpec, config: RodSolverConfig | None = None, walls=None,
-                 insertion_direction=(1.0, 0.0, 0.0), num_envs: int = 1, **scene_kw):
+    def __init__(
+        self,
+        catheter: DeviceSpec,
+        wire: DeviceSpec,
+        config: RodSolverConfig | None = None,
+        walls=None,
+        insertion_direction=(1.0, 0.0, 0.0),
+        num_envs: int = 1,
+        **scene_kw,
+    ):
         self.model = RodModel(catheter, wire, device=_DEVICE)
         self.solver = RodSolver(self.model, num_envs, config or RodSolverConfig())
         self.state = self.solver.make_state()
@@ -217,8 +225,12 @@ def precurved_tip_rest_shape() -> CaseResult:
     bench.settle()
     s = bench.model.node_s_np[bench.model.device_slice(WIRE)]
     angle = _tip_angle_deg(bench.nodes(WIRE), s, wire.length_mm - wire.tip_arc_length_mm)
-    return _result("precurved_tip_rest_shape", abs(angle - wire.tip_angle_deg), 1.0,
-                   f"tip angle {angle:.3f} deg vs {wire.tip_angle_deg} deg")
+    return _result(
+        "precurved_tip_rest_shape",
+        abs(angle - wire.tip_angle_deg),
+        1.0,
+        f"tip angle {angle:.3f} deg vs {wire.tip_angle_deg} deg",
+    )
 
 
 def precurved_tip_load_and_recover() -> CaseResult:
@@ -241,8 +253,12 @@ def precurved_tip_load_and_recover() -> CaseResult:
     recovered = _tip_angle_deg(bench.nodes(WIRE), s, start)
     bent_enough = abs(loaded - rest) > 10.0
     err = abs(recovered - rest) if bent_enough else float("inf")
-    return _result("precurved_tip_load_and_recover", err, 1.0,
-                   f"rest {rest:.2f}, loaded {loaded:.2f}, recovered {recovered:.2f} deg")
+    return _result(
+        "precurved_tip_load_and_recover",
+        err,
+        1.0,
+        f"rest {rest:.2f}, loaded {loaded:.2f}, recovered {recovered:.2f} deg",
+    )
 
 
 def torsion_transmission() -> CaseResult:
@@ -292,8 +308,9 @@ def first_bending_frequency() -> CaseResult:
     idx = np.flatnonzero(np.sign(z[:-1]) != np.sign(z[1:]))
     crossings = t[idx] - z[idx] * (t[idx + 1] - t[idx]) / (z[idx + 1] - z[idx])
     measured = 2.0 * float(np.mean(np.diff(crossings)))
-    return _result("first_bending_frequency", abs(measured / period - 1.0), 0.03,
-                   f"period {measured:.4f} s vs {period:.4f} s")
+    return _result(
+        "first_bending_frequency", abs(measured / period - 1.0), 0.03, f"period {measured:.4f} s vs {period:.4f} s"
+    )
 
 
 def coaxial_overlap_stiffness() -> CaseResult:
@@ -317,8 +334,12 @@ def coaxial_overlap_stiffness() -> CaseResult:
     err = abs(measured / expected - 1.0)
     if dist > 1e-6:
         err = float("inf")
-    return _result("coaxial_overlap_stiffness", err, 0.02,
-                   f"delta {measured:.5f} vs {expected:.5f} mm; max wire-off-axis {dist:.2e} mm")
+    return _result(
+        "coaxial_overlap_stiffness",
+        err,
+        0.02,
+        f"delta {measured:.5f} vs {expected:.5f} mm; max wire-off-axis {dist:.2e} mm",
+    )
 
 
 def coaxial_wire_leading() -> CaseResult:

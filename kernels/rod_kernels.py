@@ -130,7 +130,9 @@ def interp_node_value(
 
 
 @wp.func
-def interp_model_value(values: wp.array(dtype=wp.float64), node_s: wp.array(dtype=wp.float64), lo: int, hi: int, s: wp.float64):
+def interp_model_value(
+    values: wp.array(dtype=wp.float64), node_s: wp.array(dtype=wp.float64), lo: int, hi: int, s: wp.float64
+):
     j = wp.clamp(upper_bound(node_s, lo, hi, s) - 1, lo, hi - 2)
     a = wp.clamp((s - node_s[j]) / (node_s[j + 1] - node_s[j]), F0, F1)
     return values[j] * (F1 - a) + values[j + 1] * a
@@ -199,7 +201,10 @@ def plan_chain(
     inserted: wp.array2d(dtype=wp.float64),
     chain_info: wp.array2d(dtype=wp.int32),
 ):
-    """Which nodes form the chain: [count, c_start, c_count, w_start, w_count, first_free_chain, w_first_slaved_free]."""
+    """Which nodes form the chain.
+
+    chain_info row: [count, c_start, c_count, w_start, w_count, first_free_chain, w_first_free].
+    """
     e = wp.tid()
     lc = inserted[e, 0]
     oc = lengths[0] - lc
@@ -587,7 +592,9 @@ def frames_and_twist(
             # Hinge weight: the half-cells either side act in series (sheath = rigid, catheter tip = stepped).
             wire_ei = node_EI[n_cath + n_wire - 2]
             lw_tip = inserted[e, 1]
-            eb_l = edge_bending_stiffness(e, p - 1, chain_info[e, 5], c_start, c_count, ch_depth, node_EI, wire_ei, lw_tip)
+            eb_l = edge_bending_stiffness(
+                e, p - 1, chain_info[e, 5], c_start, c_count, ch_depth, node_EI, wire_ei, lw_tip
+            )
             eb_r = edge_bending_stiffness(e, p, chain_info[e, 5], c_start, c_count, ch_depth, node_EI, wire_ei, lw_tip)
             compliance = wp.float64(0.5) * ch_len[e, p - 1] / eb_l + wp.float64(0.5) * ch_len[e, p] / eb_r
             lbar = dual_length(ch_len, e, p, chain_info[e, 5])
@@ -913,7 +920,9 @@ def query_walls(
     if bound > skip_margin:
         ch_gap[e, p] = bound
         return
-    r = sdf_eval(field, patient[e], scale[e, 0], scale[e, 1], wp.vec3(wp.float32(q[0]), wp.float32(q[1]), wp.float32(q[2])))
+    r = sdf_eval(
+        field, patient[e], scale[e, 0], scale[e, 1], wp.vec3(wp.float32(q[0]), wp.float32(q[1]), wp.float32(q[2]))
+    )
     gap = -wp.float64(r[3]) - ch_radius[e, p]
     ch_gap[e, p] = gap
     ch_normal[e, p] = wp.vec3d(wp.float64(r[0]), wp.float64(r[1]), wp.float64(r[2]))
@@ -950,10 +959,14 @@ def refine_projection(
     q = x[e, g]
     moved = int(0)
     for _ in range(iterations):
-        r = sdf_eval(field, patient[e], scale[e, 0], scale[e, 1], wp.vec3(wp.float32(q[0]), wp.float32(q[1]), wp.float32(q[2])))
+        r = sdf_eval(
+            field, patient[e], scale[e, 0], scale[e, 1], wp.vec3(wp.float32(q[0]), wp.float32(q[1]), wp.float32(q[2]))
+        )
         gap = -wp.float64(r[3]) - ch_radius[e, p]
         if gap < -max_penetration:
-            q = q + wp.vec3d(wp.float64(r[0]), wp.float64(r[1]), wp.float64(r[2])) * (gap + max_penetration * wp.float64(0.5))
+            q = q + wp.vec3d(wp.float64(r[0]), wp.float64(r[1]), wp.float64(r[2])) * (
+                gap + max_penetration * wp.float64(0.5)
+            )
             moved = 1
         else:
             break

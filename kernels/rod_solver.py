@@ -48,7 +48,6 @@ Units: mm, s, kg throughout (see `kernels/devices.py`).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -566,4 +565,3 @@ class RodSolver:
             self.substep(state, control, scene, h)
         self.feed_vel.zero_()
         self._place(state, scene)
-

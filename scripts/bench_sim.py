@@ -50,7 +50,10 @@ def bench(num_envs: int, device: str, steps: int, seed: int) -> list[dict]:
     sim = env.sim
     gen = torch.Generator(device=env.device).manual_seed(seed)
     mem = (
-        _array_bytes(sim.solver) + _array_bytes(sim.state) + _array_bytes(sim.control) + _array_bytes(sim)
+        _array_bytes(sim.solver)
+        + _array_bytes(sim.state)
+        + _array_bytes(sim.control)
+        + _array_bytes(sim)
         + _array_bytes(env)
     ) / num_envs
     field_bytes = sum(v.capacity for v in vars(sim.walls.field).values() if isinstance(v, wp.array))
@@ -115,7 +118,8 @@ def main() -> int:
         r, w = rows[-2], rows[-1]
         overhead = 1.0 - w["env_steps_per_s"] / r["env_steps_per_s"]
         print(
-            f"{r['device']:>22s}  E={n:6d}  raw {r['env_steps_per_s']:>11.1f}/s  torchrl {w['env_steps_per_s']:>11.1f}/s"
+            f"{r['device']:>22s}  E={n:6d}  raw {r['env_steps_per_s']:>11.1f}/s"
+            f"  torchrl {w['env_steps_per_s']:>11.1f}/s"
             f"  wrapper overhead {100 * overhead:5.1f}%  {r['mem_bytes_per_env'] / 1024:8.1f} KiB/env",
             flush=True,
         )

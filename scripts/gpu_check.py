@@ -80,7 +80,9 @@ def main() -> int:
         tip_err = float(np.max(np.abs(tips - ref["tips"])))
         node_err = float(np.max(np.abs(x - ref["x"])))
         for name, err in (("parity_wire_tip_100_steps_mm", tip_err), ("parity_all_nodes_final_mm", node_err)):
-            rows.append({"check": name, "error": err, "tolerance": PARITY_TOLERANCE_MM, "passed": err <= PARITY_TOLERANCE_MM})
+            rows.append(
+                {"check": name, "error": err, "tolerance": PARITY_TOLERANCE_MM, "passed": err <= PARITY_TOLERANCE_MM}
+            )
     name = torch.cuda.get_device_name(0) if torch.cuda.is_available() else "cpu"
     print(f"GPU self-check on {name} ({args.device})")
     print(f"{'check':36s} {'error':>12s} {'tolerance':>10s}  result")

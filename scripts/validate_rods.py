@@ -40,7 +40,10 @@ def main() -> int:
         r = case()
         rows.append({"case": name, "error": r.error, "tolerance": r.tolerance, "passed": r.passed})
         verdict = "PASS" if r.passed else "FAIL"
-        print(f"{name:40s} {r.error:10.3g} {r.tolerance:10.3g}  {verdict:6s} {time.perf_counter() - start:8.1f}  {r.detail}")
+        print(
+            f"{name:40s} {r.error:10.3g} {r.tolerance:10.3g}  {verdict:6s}"
+            f" {time.perf_counter() - start:8.1f}  {r.detail}"
+        )
     if args.json:
         atomic_write_text(args.json, json.dumps(rows, indent=1) + "\n")
     return 0 if all(r["passed"] for r in rows) else 1

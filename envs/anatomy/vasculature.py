@@ -148,9 +148,7 @@ class Vasculature:
         if self.arch_type is not None and self.arch_type not in ARCH_TYPES:
             raise VasculatureError(f"{self.source}: arch_type {self.arch_type!r} is not one of {ARCH_TYPES}")
         if self.branching is not None and self.branching not in BRANCHING_PATTERNS:
-            raise VasculatureError(
-                f"{self.source}: branching {self.branching!r} is not one of {BRANCHING_PATTERNS}"
-            )
+            raise VasculatureError(f"{self.source}: branching {self.branching!r} is not one of {BRANCHING_PATTERNS}")
         self._check_topology()
 
     # ----------------------------------------------------------------- topology
@@ -389,9 +387,7 @@ class Vasculature:
         reference it is checked against.
         """
         factors = np.array([width, width, height])
-        vessels = {
-            n: Vessel(n, v.points_mm * factors, v.radii_mm * width, v.parent) for n, v in self.vessels.items()
-        }
+        vessels = {n: Vessel(n, v.points_mm * factors, v.radii_mm * width, v.parent) for n, v in self.vessels.items()}
         return Vasculature(self.name, vessels, self.arch_type, self.branching, dict(self.metadata), self.source)
 
 
