@@ -340,3 +340,12 @@ class ThromboNavEnv(EnvBase):
             truncated=truncated.unsqueeze(1),
             episode=episode,
         )
+
+    # ---------------------------------------------------------------------------------- rendering
+    def render(self, env_id: int = 0):
+        """RGB frame (H, W, 3) uint8 of environment `env_id`'s fluoroscopy view (see `envs/render.py`)."""
+        if getattr(self, "_renderer", None) is None:
+            from envs.render import FluoroscopyRenderer
+
+            self._renderer = FluoroscopyRenderer(self)
+        return self._renderer.render(env_id)
