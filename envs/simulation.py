@@ -82,6 +82,8 @@ class BatchSimulator:
         scale_range: tuple[float, float] = (0.7, 1.3),
         walls=None,
         use_cuda_graph: bool = True,
+        settle_substeps: int = 10,
+        settle_dt: float = 1.0 / 75.0,
     ) -> None:
         self.torch_device = torch.device(device)
         self.wp_device = warp_device_for(self.torch_device)
@@ -89,6 +91,7 @@ class BatchSimulator:
         self.num_envs = num_envs
         self.scale_range = scale_range
         self.use_cuda_graph = use_cuda_graph and self.torch_device.type == "cuda"
+        self.settle_substeps, self.settle_dt = settle_substeps, settle_dt  # relaxation after each reset
         self._graph, self._graph_dt = None, None
         self.walls = walls or walls_for(self.vasculatures, scale_range, self.wp_device)
         self.paths = PathfinderBatch(self.vasculatures, device=self.wp_device)
@@ -230,6 +233,7 @@ class BatchSimulator:
         inserted = np.array([[s.catheter_inserted_mm, s.wire_inserted_mm] for s in starts])
         inserted = np.minimum(inserted, self.model.max_inserted_np)
         self.solver.reset(self.state, self.scene, mask, [routes[k] for k in order], inserted[order])
+        self.solver.settle(self.state, self.scene, mask, self.settle_substeps, self.settle_dt)
         # Targets are snapped once per episode.
         tv, ta = self.paths.project(np.asarray(targets_mm), patient, scale)
         tv_t, ta_t = wp.to_torch(self.target_vessel), wp.to_torch(self.target_arc)

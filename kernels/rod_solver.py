@@ -332,6 +332,31 @@ class RodSolver:
         self.feed_vel.zero_()
         self._place(state, scene)
 
+    def settle(self, state: RodState, scene: RodScene, env_mask: np.ndarray, substeps: int, dt: float) -> None:
+        """Relax the masked environments in place (zero actuation), leaving every other one untouched.
+
+        Used after a reset: devices laid straight along a centreline (a J-tip too) relax to their
+        rest shape against the walls before the first observation. Other environments are frozen
+        through the fault flag, which every state-changing kernel honours, and then restored.
+        """
+        mask = np.asarray(env_mask, dtype=bool)
+        if substeps <= 0 or not mask.any():
+            return
+        fault = state.fault.numpy().copy()
+        frozen = np.where(mask, fault, 2).astype(np.int32)
+        state.fault.assign(frozen)
+        control = RodControl(
+            translation_mm_s=wp.zeros((self.num_envs, 2), dtype=wp.float64, device=self.model.device),
+            rotation_rad_s=wp.zeros((self.num_envs, 2), dtype=wp.float64, device=self.model.device),
+            external_force=wp.zeros((self.num_envs, self.model.num_nodes), dtype=wp.vec3d, device=self.model.device),
+        )
+        for _ in range(substeps):
+            self.substep(state, control, scene, dt)
+        after = state.fault.numpy()
+        state.fault.assign(np.where(mask, after, fault).astype(np.int32))
+        self.feed_vel.zero_()
+        self._place(state, scene)
+
     # ----------------------------------------------------------------------------------- stepping
     def _place(self, state: RodState, scene: RodScene) -> None:
         md, e = self.model, self.num_envs

@@ -1,8 +1,13 @@
 # @package _global_
 # The CI learning check (tests/algos/test_learning.py): one patient, task A3R started within
-# 40 mm of the target, 20-step episodes, small networks and many updates per step, so that a few
-# thousand exploration steps suffice for SAC to beat random actions clearly. Measured (CPU, seed 0):
-# 32 fixed episodes, success 0.41 (trained, 2000 steps) vs 0.03 (random actions).
+# 40 mm of the target, 20-step episodes, small networks and many updates per step, so that 2000
+# exploration steps suffice for SAC to beat random actions clearly.
+# What limited learning at this budget, and the fixes: with the paper's path term (-0.001/mm,
+# i.e. ~0.005 per good step) the shaping is smaller than the critic's noise after ~500 updates,
+# and the actor drifted to arbitrary actions (runs ranged from 0.0 to 0.47 success); a 10x path
+# term (-0.01/mm), a small initial entropy coefficient and 0.5 updates per step made it learn.
+# Measured (2-core CPU, seed 0, 32 fixed episodes): success 0.375 trained vs 0.031 random actions,
+# path ratio 0.35 vs -0.13 (a scripted "push forward" policy: 0.84).
 task: A3R
 env:
   num_envs: 8
@@ -10,9 +15,10 @@ env:
   options:
     max_steps: 20
     max_start_target_path_mm: 40.0
+    reward: {step: -0.00015, path: -0.01, target: 1.0}
 algo:
   heatup_steps: 240
-  updates_per_step: 0.3
+  updates_per_step: 0.5
   batch_size: 16
   agent:
     lstm_hidden_size: 32
@@ -20,7 +26,7 @@ algo:
     actor_lr: 1.0e-3
     critic_lr: 1.0e-3
     alpha_lr: 1.0e-3
-    alpha_init: 0.02
+    alpha_init: 0.005
     burn_in: 2
     horizon: 8
     gamma: 0.95

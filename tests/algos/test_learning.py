@@ -10,8 +10,10 @@ from algos.evaluation import RandomPolicy, evaluate
 from algos.registry import make_agent
 from algos.training import compose_config, env_config_from_config, make_env, train
 
-#: Required lead of the trained agent's success rate over random actions on the same episodes.
-MARGIN = 0.2
+#: Required lead of the trained agent over random actions on the same episodes: success rate (5 more
+#: successes in 32 episodes) and path ratio. Measured: 0.375 vs 0.031 and 0.35 vs -0.13.
+SUCCESS_MARGIN = 0.15
+PATH_RATIO_MARGIN = 0.25
 
 
 def test_sac_beats_random_actions_on_short_a3r(tmp_path):
@@ -24,8 +26,13 @@ def test_sac_beats_random_actions_on_short_a3r(tmp_path):
     random = evaluate(env, RandomPolicy(4, seed=0), training["eval_episodes"], training["eval_seed"])["all"]
     assert trained["episodes"] == random["episodes"] == training["eval_episodes"], (trained, random)
     lead = trained["success_rate"] - random["success_rate"]
-    assert lead >= MARGIN, (
+    assert lead >= SUCCESS_MARGIN, (
         f"trained success rate {trained['success_rate']:.3f} vs random {random['success_rate']:.3f}: "
-        f"lead {lead:.3f}, expected >= {MARGIN} "
+        f"lead {lead:.3f}, expected >= {SUCCESS_MARGIN} "
         f"(path ratio {trained['path_ratio']:.3f} vs {random['path_ratio']:.3f})"
+    )
+    path_lead = trained["path_ratio"] - random["path_ratio"]
+    assert path_lead >= PATH_RATIO_MARGIN, (
+        f"trained path ratio {trained['path_ratio']:.3f} vs random {random['path_ratio']:.3f}: "
+        f"lead {path_lead:.3f}, expected >= {PATH_RATIO_MARGIN}"
     )

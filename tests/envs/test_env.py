@@ -62,7 +62,7 @@ def test_terminates_at_target():
     td = env.reset()
     # Put env 0's target on its own guidewire tip: the next step must terminate it with +1.
     env.target_mm[0] = env.sim.wire_tip()[0].clone()
-    env.target_radius_mm[0] = 15.0  # the straight-placed J-tip curls during the first step
+    env.target_radius_mm[0] = 3.0
     td["action"] = torch.zeros(2, ACTION_DIM)
     out = env.step(td)["next"]
     assert bool(out["terminated"][0]) and bool(out["done"][0])

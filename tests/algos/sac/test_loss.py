@@ -49,9 +49,7 @@ def rollout(agent, steps, num_envs=3, seed=0):
             )
             td.set("next", nxt)
             out.append(td.clone())
-            td = nxt.select(
-                "observation", "task_index", "is_init", "recurrent_state_h", "recurrent_state_c"
-            ).clone()
+            td = nxt.select("observation", "task_index", "is_init", "recurrent_state_h", "recurrent_state_c").clone()
     return torch.stack(out, dim=1)
 
 
@@ -65,9 +63,7 @@ def test_sequence_embeddings_match_collection_path():
     assert err < 1e-5, f"training embeddings differ from collection by {err} (expected < 1e-5)"
     # next-state embedding of the last step: the LSTM applied to its next observation
     with torch.no_grad():
-        last_next = agent.embedder.step_module(
-            data[:, 7]["next"].clone().set("is_init", torch.zeros(3, 1, dtype=bool))
-        )
+        last_next = agent.embedder.step_module(data[:, 7]["next"].clone().set("is_init", torch.zeros(3, 1, dtype=bool)))
     got = flat["next", "embedding"].reshape(3, 5, -1)[:, -1]
     err = (got - last_next["embedding"]).abs().max().item()
     assert err < 1e-5, f"next embedding of the last step is off by {err} (expected < 1e-5)"
@@ -115,9 +111,7 @@ def test_update_moves_weights_and_soft_updates_targets():
     actor0 = [p.detach().clone() for p in agent.actor.parameters()]
     scalars = agent.update(data)
     for key in ("loss_qvalue", "loss_actor", "loss_alpha", "alpha", "entropy"):
-        assert key in scalars and torch.isfinite(torch.tensor(scalars[key])), (
-            f"{key} missing or not finite: {scalars}"
-        )
+        assert key in scalars and torch.isfinite(torch.tensor(scalars[key])), f"{key} missing or not finite: {scalars}"
     moved = any((p - q).abs().max() > 0 for p, q in zip(agent.actor.parameters(), actor0, strict=True))
     assert moved, "the collection policy's actor did not change after an update (weights not shared?)"
     online1, target1 = sac.qvalue_network_params.detach(), sac.target_qvalue_network_params.detach()
@@ -152,3 +146,44 @@ def test_policy_modes_and_config_errors():
             assert word in str(err), f"error for {bad} does not name {word!r}: {err}"
         else:
             raise AssertionError(f"SACConfig accepted {bad}")
+
+
+def test_actor_and_critic_learn_a_one_step_bandit():
+    """Reward = first action component, every step terminal: the mean action must move towards +1."""
+    torch.manual_seed(0)
+    sizes = NetworkSizes(lstm_hidden_size=16, head_hidden_sizes=(32, 32))
+    config = SACConfig(networks=sizes, burn_in=0, horizon=2, actor_lr=3e-3, critic_lr=3e-3, alpha_init=0.01)
+    agent = SACAgent(config, OBS, ACT, TASKS)
+    gen = torch.Generator().manual_seed(1)
+    rows, steps = 32, 2
+    for _ in range(300):
+        action = torch.rand(rows, steps, ACT, generator=gen) * 2 - 1
+        ones = torch.ones(rows, steps, 1, dtype=torch.bool)
+        obs = torch.randn(rows, steps, OBS, generator=gen)
+        batch = TensorDict(
+            {
+                "observation": obs,
+                "task_index": torch.zeros(rows, steps, dtype=torch.long),
+                "is_init": ones,
+                "action": action,
+                "next": {
+                    "observation": torch.randn(rows, steps, OBS, generator=gen),
+                    "reward": action[..., :1],
+                    "done": ones,
+                    "terminated": ones,
+                },
+            },
+            [rows, steps],
+        )
+        agent.update(batch)
+    td = TensorDict(
+        {
+            "observation": torch.randn(64, OBS, generator=gen),
+            "task_index": torch.zeros(64, dtype=torch.long),
+            "is_init": torch.ones(64, 1, dtype=torch.bool),
+        },
+        [64],
+    )
+    with torch.no_grad():
+        mean_action = agent.policy(explore=False)(td)["action"].mean(0)
+    assert mean_action[0] > 0.5, f"mean of the rewarded action component {mean_action[0]:.3f}, expected > 0.5"
