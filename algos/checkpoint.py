@@ -47,9 +47,7 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
         raise CheckpointError(f"{path}: unreadable checkpoint ({err})") from err
     version = payload.get("checkpoint_version") if isinstance(payload, dict) else None
     if version != CHECKPOINT_VERSION:
-        raise CheckpointError(
-            f"{path}: checkpoint version {version!r}; this code reads version {CHECKPOINT_VERSION}"
-        )
+        raise CheckpointError(f"{path}: checkpoint version {version!r}; this code reads version {CHECKPOINT_VERSION}")
     return payload
 
 
@@ -71,9 +69,7 @@ class CheckpointManager:
     def has_latest(self) -> bool:
         return self.latest_path.is_file()
 
-    def save_latest(
-        self, payload: dict[str, Any], buffer: TensorDictReplayBuffer | None, env_steps: int
-    ) -> None:
+    def save_latest(self, payload: dict[str, Any], buffer: TensorDictReplayBuffer | None, env_steps: int) -> None:
         """Dump `buffer` to a fresh replay directory, then point `latest.pt` at it, then prune old ones."""
         payload = dict(payload)
         if buffer is not None:
@@ -95,9 +91,7 @@ class CheckpointManager:
         if buffer is not None and payload.get("replay_dir"):
             replay_dir = self.directory / payload["replay_dir"]
             if not replay_dir.is_dir():
-                raise CheckpointError(
-                    f"{self.latest_path} names replay directory {replay_dir}, which is missing"
-                )
+                raise CheckpointError(f"{self.latest_path} names replay directory {replay_dir}, which is missing")
             buffer.loads(replay_dir)
         return payload
 

@@ -127,17 +127,11 @@ def summarise(records: list[dict]) -> dict[str, dict[str, float]]:
     return out
 
 
-def evaluate(
-    env: EnvBase, policy: TensorDictModuleBase, num_episodes: int, seed: int
-) -> dict[str, dict[str, float]]:
+def evaluate(env: EnvBase, policy: TensorDictModuleBase, num_episodes: int, seed: int) -> dict[str, dict[str, float]]:
     """Run `policy` (deterministic, for an agent) on the fixed episodes of `seed` and summarise per task."""
     return summarise(run_episodes(env, policy, num_episodes, seed)[0])
 
 
 def flatten_metrics(summary: dict[str, dict[str, float]], prefix: str = "eval") -> dict[str, float]:
     """{"eval/all/success_rate": ..., "eval/A1/path_ratio": ...}: clear names for the logger."""
-    return {
-        f"{prefix}/{group}/{name}": value
-        for group, metrics in summary.items()
-        for name, value in metrics.items()
-    }
+    return {f"{prefix}/{group}/{name}": value for group, metrics in summary.items() for name, value in metrics.items()}

@@ -26,9 +26,7 @@ def available_algorithms() -> tuple[str, ...]:
 def get_builder(name: str) -> Callable[..., Agent]:
     """The builder registered under `name`; raises ValueError naming the valid names."""
     if name not in BUILDERS:
-        raise ValueError(
-            f"unknown algorithm {name!r}; valid algorithms are {', '.join(available_algorithms())}"
-        )
+        raise ValueError(f"unknown algorithm {name!r}; valid algorithms are {', '.join(available_algorithms())}")
     module_name, _, attribute = BUILDERS[name].partition(":")
     return getattr(importlib.import_module(module_name), attribute)
 
@@ -37,9 +35,7 @@ def make_agent(
     name: str, config: dict[str, Any], *, obs_dim: int, action_dim: int, num_tasks: int, device="cpu"
 ) -> Agent:
     """Build the agent of algorithm `name` from its config section."""
-    agent = get_builder(name)(
-        dict(config), obs_dim=obs_dim, action_dim=action_dim, num_tasks=num_tasks, device=device
-    )
+    agent = get_builder(name)(dict(config), obs_dim=obs_dim, action_dim=action_dim, num_tasks=num_tasks, device=device)
     if not isinstance(agent, Agent):
         raise TypeError(f"builder of {name!r} returned {type(agent).__name__}, not an algos.agent.Agent")
     return agent

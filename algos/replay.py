@@ -207,9 +207,7 @@ def load_trajectory_dataset(
     path = Path(path)
     meta_path = path / DATASET_META
     if not meta_path.is_file():
-        raise DatasetError(
-            f"{path}: no {DATASET_META}; not a trajectory dataset, or its writing did not finish"
-        )
+        raise DatasetError(f"{path}: no {DATASET_META}; not a trajectory dataset, or its writing did not finish")
     try:
         meta = json.loads(meta_path.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as err:
@@ -233,9 +231,7 @@ def load_trajectory_dataset(
     data_dir = path / DATASET_DATA
     if verify:
         stored = meta.get("sha256", {})
-        present = (
-            {str(p.relative_to(data_dir)) for p in _data_files(data_dir)} if data_dir.is_dir() else set()
-        )
+        present = {str(p.relative_to(data_dir)) for p in _data_files(data_dir)} if data_dir.is_dir() else set()
         missing = sorted(set(stored) - present)
         if missing:
             raise DatasetError(f"{path}: damaged dataset, missing file(s) {missing[:5]}")
@@ -252,9 +248,7 @@ def load_trajectory_dataset(
         )
     for key, width in (("observation", meta["obs_dim"]), ("action", meta["action_dim"])):
         if data[key].shape[-1] != width:
-            raise DatasetError(
-                f"{path}: damaged dataset, {key} has width {data[key].shape[-1]}, meta says {width}"
-            )
+            raise DatasetError(f"{path}: damaged dataset, {key} has width {data[key].shape[-1]}, meta says {width}")
     return data, meta
 
 
@@ -284,9 +278,7 @@ def add_trajectories(
         raise ValueError(f"num_columns = {num_columns!r}: a 2-D replay buffer needs its column count (>= 1)")
     steps = transitions.shape[0] // num_columns
     if steps == 0:
-        raise DatasetError(
-            f"dataset of {transitions.shape[0]} transitions is smaller than {num_columns} columns"
-        )
+        raise DatasetError(f"dataset of {transitions.shape[0]} transitions is smaller than {num_columns} columns")
     chunked = transitions[: steps * num_columns].reshape(num_columns, steps).clone()
     if SEGMENT_END_KEY not in chunked.keys():
         chunked.set(SEGMENT_END_KEY, chunked["next", "done"].clone())

@@ -95,9 +95,7 @@ class TrainSettings:
         }
         for name, (ok, valid) in rules.items():
             if not ok(getattr(self, name)):
-                raise ValueError(
-                    f"training option {name} = {getattr(self, name)!r} is invalid; must be {valid}"
-                )
+                raise ValueError(f"training option {name} = {getattr(self, name)!r} is invalid; must be {valid}")
 
 
 @dataclass
@@ -127,9 +125,7 @@ def settings_from_config(cfg: dict[str, Any]) -> TrainSettings:
         raise ValueError(f"unknown training/replay option(s) {unknown}; valid options are {sorted(names)}")
     for key in ("heatup_steps", "updates_per_step", "batch_size"):
         if key not in algo:
-            raise ValueError(
-                f"algo config {algo.get('name')!r} lacks {key!r} (the loop reads it from algo/*.yaml)"
-            )
+            raise ValueError(f"algo config {algo.get('name')!r} lacks {key!r} (the loop reads it from algo/*.yaml)")
         values[key] = algo[key]
     return TrainSettings(seed=int(cfg.get("seed", 0)), **values)
 
@@ -294,9 +290,7 @@ def train(cfg: dict[str, Any]) -> dict[str, Any]:
     if seeded_transitions:
         logger.log({"run/seeded_transitions": seeded_transitions}, counters.env_steps)
     if resumed_from is not None:
-        logger.log(
-            {"run/resumed_from_env_steps": resumed_from, "run/replay_transitions": len(buffer)}, resumed_from
-        )
+        logger.log({"run/resumed_from_env_steps": resumed_from, "run/replay_transitions": len(buffer)}, resumed_from)
 
     def payload() -> dict[str, Any]:
         return {
@@ -317,9 +311,7 @@ def train(cfg: dict[str, Any]) -> dict[str, Any]:
     explore = HeatupPolicy(agent.policy(explore=True), random_policy)
     explore.heatup = counters.env_steps < settings.heatup_steps
     eval_policy = agent.policy(explore=False)
-    collector = Collector(
-        env, explore, frames_per_batch=num_envs * settings.steps_per_collect, total_frames=-1
-    )
+    collector = Collector(env, explore, frames_per_batch=num_envs * settings.steps_per_collect, total_frames=-1)
     last_eval: dict[str, dict[str, float]] = {}
     update_scalars: list[dict[str, float]] = []
     tick_time, tick_steps, tick_updates = time.monotonic(), counters.env_steps, counters.updates
@@ -334,9 +326,7 @@ def train(cfg: dict[str, Any]) -> dict[str, Any]:
             train_scalars = episode_scalars(batch)
 
             # update: `updates_per_step` per exploration step made after the heat-up
-            learning_steps = counters.env_steps - max(
-                counters.env_steps - batch.numel(), settings.heatup_steps
-            )
+            learning_steps = counters.env_steps - max(counters.env_steps - batch.numel(), settings.heatup_steps)
             if learning_steps > 0:
                 counters.pending_updates += learning_steps * settings.updates_per_step
                 while counters.pending_updates >= 1.0:

@@ -31,26 +31,20 @@ from envs.thrombonav_env import ACTION_DIM, NUM_TASKS, OBS_DIM  # noqa: E402
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--algo", default="sac")
-    parser.add_argument("--task", default="all")
+    parser.add_argument("--task", default=None, help="all or one task (default: the config's)")
     parser.add_argument("--num-envs", type=int, nargs="+", default=[16])
     parser.add_argument("--steps", type=int, default=100, help="collector steps per environment")
     parser.add_argument("--updates", type=int, default=50)
     parser.add_argument("--batch-size", type=int, default=None, help="sub-trajectories per update")
     parser.add_argument("--device", default="cpu")
-    parser.add_argument(
-        "--override", nargs="*", default=[], help="Hydra overrides, e.g. algo.agent.horizon=10"
-    )
+    parser.add_argument("--override", nargs="*", default=[], help="Hydra overrides, e.g. algo.agent.horizon=10")
     parser.add_argument("--json", default=None)
     args = parser.parse_args()
     config_dir = str(Path(__file__).resolve().parents[1] / "configs")
     with initialize_config_dir(config_dir=config_dir, version_base="1.3"):
-        overrides = [
-            f"algo={args.algo}",
-            f"task={args.task}",
-            "env.patients=[P01]",
-            "run_dir=unused",
-            *args.override,
-        ]
+        overrides = [f"algo={args.algo}", "env.patients=[P01]", "run_dir=unused", *args.override]
+        if args.task is not None:
+            overrides.append(f"task={args.task}")
         cfg = OmegaConf.to_container(compose(config_name="config", overrides=overrides), resolve=True)
     batch_size = args.batch_size or cfg["algo"]["batch_size"]
     rows = []
@@ -71,9 +65,7 @@ def main() -> None:
             agent.sequence_length,
             batch_size,
         )
-        collector = Collector(
-            env, agent.policy(explore=True), frames_per_batch=num_envs * args.steps, total_frames=-1
-        )
+        collector = Collector(env, agent.policy(explore=True), frames_per_batch=num_envs * args.steps, total_frames=-1)
         warm = next(iter(collector))  # first batch includes compilation and allocation
         start = time.perf_counter()
         batch = next(iter(collector))

@@ -104,8 +104,7 @@ class SACAgent(Agent):
         self.optimizer = torch.optim.Adam(
             [
                 {
-                    "params": list(self.embedder.parameters())
-                    + list(sac.qvalue_network_params.values(True, True)),
+                    "params": list(self.embedder.parameters()) + list(sac.qvalue_network_params.values(True, True)),
                     "lr": config.critic_lr,
                 },
                 {"params": list(sac.actor_network_params.values(True, True)), "lr": config.actor_lr},

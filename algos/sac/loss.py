@@ -108,9 +108,7 @@ class RecurrentSACLoss(LossModule):
     def forward(self, batch: TensorDictBase) -> TensorDictBase:
         flat = self.transitions(batch)
         if flat.numel() == 0:
-            raise ValueError(
-                "the batch holds no trainable transition (all padded or burn-in); use a shorter burn_in"
-            )
+            raise ValueError("the batch holds no trainable transition (all padded or burn-in); use a shorter burn_in")
         loss_qvalue, _ = self.sac.qvalue_v2_loss(flat)
         actor_input = flat.clone(False)
         actor_input.set("embedding", flat["embedding"].detach())

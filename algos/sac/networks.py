@@ -47,9 +47,7 @@ class NetworkSizes:
         ]
         for name, ok, valid in checks:
             if not ok:
-                raise ValueError(
-                    f"sac network option {name} = {getattr(self, name)!r} is invalid; must be {valid}"
-                )
+                raise ValueError(f"sac network option {name} = {getattr(self, name)!r} is invalid; must be {valid}")
 
 
 class TaskEncoder(nn.Module):

@@ -31,9 +31,7 @@ def test_collect_writes_a_dataset_that_seeds_a_buffer(tmp_path):
     data, meta = load_trajectory_dataset(tmp_path / "ds", expected_obs_dim=30, expected_action_dim=4)
     assert meta["num_episodes"] == 3 and meta["config"]["trained_env_steps"] == 123, meta
     assert meta["config"]["env_config"]["tasks"] == ["A3R"], meta["config"]["env_config"]["tasks"]
-    assert data.shape[0] == result["transitions"], (
-        f"{data.shape[0]} stored vs {result['transitions']} reported"
-    )
+    assert data.shape[0] == result["transitions"], f"{data.shape[0]} stored vs {result['transitions']} reported"
     done = data["next", "done"].reshape(-1)
     assert done[-1] and int(done.sum()) == 3, f"dataset episode ends {done.nonzero().flatten().tolist()}"
     assert data["is_init"].reshape(-1)[0], "first transition should start an episode"

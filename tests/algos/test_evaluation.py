@@ -19,28 +19,20 @@ def first_observations(transitions, records):
 
 
 def test_same_episodes_for_every_policy_and_per_task_summary():
-    agent = make_agent(
-        "sac", {"lstm_hidden_size": 8, "head_hidden_sizes": [16]}, obs_dim=30, action_dim=4, num_tasks=5
-    )
+    agent = make_agent("sac", {"lstm_hidden_size": 8, "head_hidden_sizes": [16]}, obs_dim=30, action_dim=4, num_tasks=5)
     env = make_env(CONFIG, 2, "cpu", seed=0, agent=agent)
     rec_a, tr_a = run_episodes(env, agent.policy(explore=False), 5, seed=7, record_keys=["observation"])
     rec_b, tr_b = run_episodes(env, RandomPolicy(4, seed=3), 5, seed=7, record_keys=["observation"])
     order = [(r["env_id"], r["episode_number"]) for r in rec_a]
     assert order == [(0, 0), (1, 0), (0, 1), (1, 1), (0, 2)], f"episode order {order}"
-    assert [r["task_index"] for r in rec_a] == [r["task_index"] for r in rec_b], (
-        "tasks differ between policies"
-    )
+    assert [r["task_index"] for r in rec_a] == [r["task_index"] for r in rec_b], "tasks differ between policies"
     start_a, start_b = first_observations(tr_a, rec_a), first_observations(tr_b, rec_b)
-    assert torch.equal(start_a[:, :26], start_b[:, :26]), (
-        "the two policies did not face the same episode starts"
-    )
+    assert torch.equal(start_a[:, :26], start_b[:, :26]), "the two policies did not face the same episode starts"
     total = sum(int(r["episode_steps"]) for r in rec_a)
     assert tr_a.shape[0] == total, f"{tr_a.shape[0]} recorded transitions, expected {total}"
     again = evaluate(env, agent.policy(explore=False), 5, seed=7)
     first = summarise(rec_a)
-    assert again["all"]["path_ratio"] == first["all"]["path_ratio"], (
-        "deterministic evaluation is not repeatable"
-    )
+    assert again["all"]["path_ratio"] == first["all"]["path_ratio"], "deterministic evaluation is not repeatable"
     assert set(again) <= {"all", "A3R", "A3L"} and "all" in again, sorted(again)
     sr = again["all"]["success_rate"]
     assert 0.0 <= sr <= 1.0 and again["all"]["episodes"] == 5, again["all"]

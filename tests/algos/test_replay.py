@@ -60,9 +60,7 @@ def check_slices(sample, ends_every=7):
         assert (real.diff() == 1).all(), f"row {row} is not consecutive: {real.tolist()}"
         assert len(set((real // 1000).tolist())) == 1, f"row {row} mixes environments: {real.tolist()}"
         done = sample["next", "done"][row][mask[row]].reshape(-1)
-        assert not done[:-1].any(), (
-            f"row {row} crosses an episode end: t = {real.tolist()}, done = {done.tolist()}"
-        )
+        assert not done[:-1].any(), f"row {row} crosses an episode end: t = {real.tolist()}, done = {done.tolist()}"
 
 
 def test_slices_stay_in_one_episode_and_come_as_batch_time():
@@ -114,9 +112,7 @@ def test_dataset_round_trip_into_a_buffer(tmp_path):
     assert torch.equal(data["observation"], flat["observation"]), "loaded observations differ"
     buffer = make_replay_buffer(capacity=60, num_envs=E, sequence_length=3, batch_size=16)
     added = add_trajectories(buffer, data, num_columns=E)
-    assert added == 12 and len(buffer) == 12, (
-        f"added {added}, buffer {len(buffer)}; expected 12 (14 // 3 * 3)"
-    )
+    assert added == 12 and len(buffer) == 12, f"added {added}, buffer {len(buffer)}; expected 12 (14 // 3 * 3)"
     ends = buffer[:][SEGMENT_END_KEY][..., 0]  # [E columns, steps]
     assert ends[:, -1].all(), f"the last step of every column should be a segment end: {ends[:, -1].tolist()}"
 

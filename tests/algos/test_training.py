@@ -50,12 +50,8 @@ def run_train(run_dir, *overrides, timeout=420):
 def test_smoke_run_writes_checkpoints_and_logs(tmp_path):
     run_train(tmp_path)
     latest = load_checkpoint(tmp_path / "checkpoints" / "latest.pt")
-    assert latest["counters"]["env_steps"] == 400, (
-        f"latest at {latest['counters']['env_steps']} steps, expected 400"
-    )
-    assert latest["counters"]["updates"] == 30, (
-        f"{latest['counters']['updates']} updates, expected (400-100)*0.1"
-    )
+    assert latest["counters"]["env_steps"] == 400, f"latest at {latest['counters']['env_steps']} steps, expected 400"
+    assert latest["counters"]["updates"] == 30, f"{latest['counters']['updates']} updates, expected (400-100)*0.1"
     assert (tmp_path / "checkpoints" / "best.pt").is_file(), "no best.pt"
     rows = read_csv_log(tmp_path / "metrics.csv")
     names = {r["name"] for r in rows}
@@ -95,9 +91,7 @@ def test_kill_minus_9_then_resume_keeps_counters_replay_and_optimiser(tmp_path):
         proc.wait(timeout=60)
     saved = load_checkpoint(latest_path)  # never torn: written atomically
     steps = saved["counters"]["env_steps"]
-    assert 0 < steps < 400 and saved["counters"]["updates"] > 0, (
-        f"killed checkpoint counters {saved['counters']}"
-    )
+    assert 0 < steps < 400 and saved["counters"]["updates"] > 0, f"killed checkpoint counters {saved['counters']}"
 
     # what a resumed run restores is exactly what the checkpoint holds
     common = ["experiment=smoke", f"run_dir={tmp_path}", *overrides[1:]]
@@ -105,9 +99,7 @@ def test_kill_minus_9_then_resume_keeps_counters_replay_and_optimiser(tmp_path):
     settings = settings_from_config(cfg)
     num_envs = cfg["env"]["num_envs"]
     agent = make_agent("sac", cfg["algo"]["agent"], obs_dim=30, action_dim=4, num_tasks=5)
-    buffer = make_replay_buffer(
-        settings.replay_capacity, num_envs, agent.sequence_length, settings.batch_size
-    )
+    buffer = make_replay_buffer(settings.replay_capacity, num_envs, agent.sequence_length, settings.batch_size)
     payload = CheckpointManager(tmp_path / "checkpoints").load_latest(buffer)
     env_stub = SimpleNamespace(base_env=SimpleNamespace(episode_count=np.zeros(num_envs, dtype=np.int64)))
     counters = Counters()
@@ -118,13 +110,9 @@ def test_kill_minus_9_then_resume_keeps_counters_replay_and_optimiser(tmp_path):
     assert saved_opt.keys() == opt.keys() and len(opt) > 0, "optimiser state keys differ"
     for k in opt:
         for name in ("exp_avg", "exp_avg_sq", "step"):
-            assert torch.equal(opt[k][name], saved_opt[k][name]), (
-                f"optimiser {name} of param {k} not restored"
-            )
+            assert torch.equal(opt[k][name], saved_opt[k][name]), f"optimiser {name} of param {k} not restored"
     assert torch.equal(torch.get_rng_state(), payload["rng"]["torch"]), "torch RNG state not restored"
-    assert (env_stub.base_env.episode_count == payload["env_episode_count"]).all(), (
-        "episode counters not restored"
-    )
+    assert (env_stub.base_env.episode_count == payload["env_episode_count"]).all(), "episode counters not restored"
     assert (env_stub.base_env.episode_count > 0).all(), "episode counters were never advanced"
     before = buffer[:].select("observation", "action", ("next", "reward")).clone()
 
@@ -132,9 +120,7 @@ def test_kill_minus_9_then_resume_keeps_counters_replay_and_optimiser(tmp_path):
     run_train(tmp_path, "resume=true", *overrides[1:])
     final = load_checkpoint(latest_path)
     assert final["counters"]["env_steps"] == 400, f"resumed run ended at {final['counters']['env_steps']}"
-    assert final["counters"]["updates"] == 30, (
-        f"{final['counters']['updates']} updates, expected (400-100)*0.1"
-    )
+    assert final["counters"]["updates"] == 30, f"{final['counters']['updates']} updates, expected (400-100)*0.1"
     after = make_replay_buffer(settings.replay_capacity, num_envs, agent.sequence_length, settings.batch_size)
     CheckpointManager(tmp_path / "checkpoints").load_latest(after)
     assert len(after) == 400, f"final buffer holds {len(after)} transitions, expected 400"
