@@ -225,9 +225,29 @@ def episode_scalars(batch: TensorDictBase) -> dict[str, float]:
 
 
 # ------------------------------------------------------------------------------------------ the run
+def apply_algo_overrides(cfg: dict[str, Any]) -> dict[str, Any]:
+    """Merge `cfg["algo_overrides"][<algo name>]` into `cfg["algo"]` (deeply).
+
+    Experiments such as `smoke` shrink each algorithm differently; they list those settings per
+    algorithm name, and only the chosen algorithm's entry applies.
+    """
+    overrides = (cfg.get("algo_overrides") or {}).get(cfg["algo"]["name"])
+    if not overrides:
+        return cfg
+
+    def merge(base: dict, extra: dict) -> dict:
+        out = dict(base)
+        for key, value in extra.items():
+            out[key] = merge(out.get(key) or {}, value) if isinstance(value, dict) else value
+        return out
+
+    return {**cfg, "algo": merge(cfg["algo"], overrides)}
+
+
 def train(cfg: dict[str, Any]) -> dict[str, Any]:
     """Run (or resume) training as `cfg` says; returns the final counters and the last evaluation."""
     # --- settings
+    cfg = apply_algo_overrides(cfg)
     settings = settings_from_config(cfg)
     env_config = env_config_from_config(cfg)
     run_dir = Path(cfg["run_dir"])

@@ -158,3 +158,17 @@ def test_task_all_is_multi_task_and_a_single_task_uses_all_patients(tmp_path):
     assert multi.tasks == ("A1", "A2L", "A2R", "A3L", "A3R"), multi.tasks
     single = env_config_from_config(compose_config([f"run_dir={tmp_path}", "task=A1"]))
     assert single.tasks == ("A1",) and len(single.patients) == 10, (single.tasks, single.patients)
+
+
+def test_tdmpc2_smoke_run_through_the_same_loop(tmp_path):
+    command = [c if c != "algo=sac" else "algo=tdmpc2" for c in TRAIN]
+    proc = subprocess.run(
+        [*command, f"hydra.run.dir={tmp_path}"], cwd=REPO, capture_output=True, text=True, timeout=420
+    )
+    assert proc.returncode == 0, f"train.py algo=tdmpc2 failed ({proc.returncode}):\n{proc.stderr[-3000:]}"
+    latest = load_checkpoint(tmp_path / "checkpoints" / "latest.pt")
+    assert latest["algo"] == "tdmpc2", latest.get("algo")
+    assert latest["counters"]["env_steps"] == 400 and latest["counters"]["updates"] == 30, latest["counters"]
+    names = {r["name"] for r in read_csv_log(tmp_path / "metrics.csv")}
+    for name in ("eval/all/success_rate", "update/loss_consistency", "update/loss_termination"):
+        assert name in names, f"{name} not logged; logged: {sorted(names)}"
