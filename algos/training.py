@@ -154,7 +154,7 @@ def compose_config(overrides: list[str], config_name: str = "config") -> dict[st
     config_dir = str(Path(__file__).resolve().parents[1] / "configs")
     with initialize_config_dir(config_dir=config_dir, version_base="1.3"):
         cfg = compose(config_name=config_name, overrides=list(overrides))
-    return OmegaConf.to_container(cfg, resolve=True)
+    return apply_algo_overrides(OmegaConf.to_container(cfg, resolve=True))
 
 
 # ------------------------------------------------------------------------------------------ pieces

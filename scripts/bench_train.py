@@ -18,13 +18,11 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from hydra import compose, initialize_config_dir  # noqa: E402
-from omegaconf import OmegaConf  # noqa: E402
 from torchrl.collectors import Collector  # noqa: E402
 
 from algos.registry import make_agent  # noqa: E402
 from algos.replay import make_replay_buffer, sample_sequences, transitions_for_replay  # noqa: E402
-from algos.training import env_config_from_config, make_env  # noqa: E402
+from algos.training import compose_config, env_config_from_config, make_env  # noqa: E402
 from envs.thrombonav_env import ACTION_DIM, NUM_TASKS, OBS_DIM  # noqa: E402
 
 
@@ -40,12 +38,10 @@ def main() -> None:
     parser.add_argument("--override", nargs="*", default=[], help="Hydra overrides, e.g. algo.agent.horizon=10")
     parser.add_argument("--json", default=None)
     args = parser.parse_args()
-    config_dir = str(Path(__file__).resolve().parents[1] / "configs")
-    with initialize_config_dir(config_dir=config_dir, version_base="1.3"):
-        overrides = [f"algo={args.algo}", "env.patients=[P01]", "run_dir=unused", *args.override]
-        if args.task is not None:
-            overrides.append(f"task={args.task}")
-        cfg = OmegaConf.to_container(compose(config_name="config", overrides=overrides), resolve=True)
+    overrides = [f"algo={args.algo}", "env.patients=[P01]", "run_dir=unused", *args.override]
+    if args.task is not None:
+        overrides.append(f"task={args.task}")
+    cfg = compose_config(overrides)
     batch_size = args.batch_size or cfg["algo"]["batch_size"]
     rows = []
     for num_envs in args.num_envs:
