@@ -179,9 +179,8 @@ class ThromboNavEnv(EnvBase):
             vasc = self.patients[p]
             start, target = self._draw_start_target(task, vasc, rng)
             factors = np.array([width, width, height])
-            wire_in = start.route_length_mm * 1.0
-            route_scaled_len = float(np.linalg.norm(np.diff(start.route_mm * factors, axis=0), axis=1).sum())
-            wire_in = route_scaled_len
+            # The wire tip starts at the start point: its inserted length is the scaled route length.
+            wire_in = float(np.linalg.norm(np.diff(start.route_mm * factors, axis=0), axis=1).sum())
             starts.append(
                 EpisodeStart(p, width, height, start.route_mm, max(0.0, wire_in - cfg.catheter_lag_mm), wire_in)
             )

@@ -328,7 +328,6 @@ def gather_chain(
     ch_free: wp.array2d(dtype=wp.int32),
     ch_force0: wp.array2d(dtype=wp.float64),
     ch_fext: wp.array2d(dtype=wp.vec3d),
-    predict_dt: wp.float64,
     wall_qgap: wp.array2d(dtype=wp.float64),
     wall_normal: wp.array2d(dtype=wp.vec3d),
     wall_qpos: wp.array2d(dtype=wp.vec3d),
@@ -367,8 +366,6 @@ def gather_chain(
     if p < chain_info[e, 5]:
         free = 0
     ch_free[e, p] = free
-    if free == 1:
-        ch_x[e, p] = x[e, g] + v[e, g] * predict_dt
     # Rest length to the next chain node: material spacing inside a device, depth gap at the junction.
     if p < n - 1:
         g1 = chain_node(p + 1, c_start, c_count, w_start, n_cath)

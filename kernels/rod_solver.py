@@ -453,7 +453,6 @@ class RodSolver:
                 self.ch_free,
                 self.ch_force0,
                 self.ch_fext,
-                wp.float64(0.0),
                 state.wall_qgap,
                 state.wall_normal,
                 state.wall_qpos,
