@@ -152,3 +152,22 @@ def test_same_seed_same_rollout():
     a, b, c = _rollout(3), _rollout(3), _rollout(4)
     assert torch.equal(a, b)
     assert not torch.equal(a[0], c[0])
+
+
+def test_works_with_collector_and_standard_transforms():
+    from torchrl.collectors import Collector
+    from torchrl.envs import Compose, InitTracker, RewardSum
+
+    env = TransformedEnv(make_env(2, tasks=("A3R",), max_steps=5), Compose(StepCounter(), RewardSum(), InitTracker()))
+    check_env_specs(env, seed=0)
+    collector = Collector(env, policy=None, frames_per_batch=12, total_frames=24)
+    batches = list(collector)
+    collector.shutdown()
+    assert len(batches) == 2
+    batch = batches[0]
+    assert batch["next", "observation"].shape[-1] == OBS_DIM
+    assert batch["next", "done"].any(), "5-step episodes must end inside a 6-step batch"
+    # StepCounter counts per environment and InitTracker flags the first step of every episode.
+    steps = batch["next", "step_count"].squeeze(-1)
+    assert steps.max() <= 5, f"step counts {steps.tolist()}"
+    assert batch["is_init"][..., 0, :].all(), "first collected step is not flagged as an episode start"
