@@ -23,7 +23,7 @@ from envs.anatomy.pathfinder import PathfinderBatch
 from envs.anatomy.sdf import build_sdf_field
 from envs.anatomy.vasculature import Vasculature
 from kernels.devices import DeviceSpec
-from kernels.rod_solver import CATHETER, WIRE, RodModel, RodScene, RodSolver, RodSolverConfig
+from kernels.rod_solver import CATHETER, WIRE, RodModel, RodScene, RodSolver, RodSolverConfig, reference_normals
 
 #: Tracking samples along each device, measured back from its tip (the paper: 3 points, 2 mm apart).
 TRACKING_OFFSETS_MM = (0.0, 2.0, 4.0)
@@ -215,11 +215,7 @@ class BatchSimulator:
         self.scale[ids] = torch.as_tensor(scale, dtype=torch.float32, device=self.torch_device)
         self.scale_vec[ids] = torch.as_tensor(scale, dtype=torch.float32, device=self.torch_device)
         access = self._access[patient] * factors
-        direction = self._access_dir[patient] * factors
-        direction /= np.linalg.norm(direction, axis=1, keepdims=True)
-        helper = np.where(np.abs(direction[:, 2:3]) < 0.9, [[0.0, 0.0, 1.0]], [[1.0, 0.0, 0.0]])
-        normal = np.cross(direction, helper)
-        normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+        direction, normal = reference_normals(self._access_dir[patient] * factors)
         for arr, values in (
             (self.scene.insertion_point, access),
             (self.scene.insertion_direction, direction),

@@ -144,6 +144,7 @@ class ThromboNavEnv(EnvBase):
         self.norm_centre = z(e, 2)
         self.norm_half = torch.ones(e, 2, device=dev)
         self.prev_tracking = z(e, 12)
+        self._last_tracking = z(e, 12)
         self.prev_action = z(e, ACTION_DIM)
         self.path_length = z(e, dtype=torch.float64)
         self.initial_path_length = z(e, dtype=torch.float64)
@@ -253,19 +254,24 @@ class ThromboNavEnv(EnvBase):
         image = self.view.project(self.sim.tracking_points())  # (E, 2, 3, 2) mm
         return normalise(image.float(), self.norm_centre, self.norm_half).reshape(self.num_envs, 12)
 
-    def _observe(self, reward, done, terminated=None, truncated=None, episode=None) -> TensorDict:
+    def _observe(
+        self, reward, done, terminated=None, truncated=None, episode=None, tip=None, force_n=None
+    ) -> TensorDict:
         e, dev = self.num_envs, self.device
         tracking = self._tracking()
+        self._last_tracking = tracking  # the next step's "previous" tracking, without recomputing it
+        tip = self._tip() if tip is None else tip
+        force_n = self.sim.tip_contact_force_n() if force_n is None else force_n
         target_img = normalise(self.view.project(self.target_mm).float(), self.norm_centre, self.norm_half)
         obs = torch.cat([tracking, self.prev_tracking, target_img, self.prev_action], dim=1)
         out = {
             "observation": obs,
             "task_index": self.task_index.clone(),
             "patient_index": self.patient_index.clone(),
-            "tip_position_mm": self._tip().float(),
+            "tip_position_mm": tip.float(),
             "inserted_length_mm": self.sim.inserted.float(),
             "path_length_mm": self.path_length.float().unsqueeze(1),
-            "tip_contact_force_n": self.sim.tip_contact_force_n().float().unsqueeze(1),
+            "tip_contact_force_n": force_n.float().unsqueeze(1),
             "norm_centre_mm": self.norm_centre.clone(),
             "norm_half_extent_mm": self.norm_half.clone(),
         }
@@ -301,7 +307,7 @@ class ThromboNavEnv(EnvBase):
         a64 = action.to(torch.float64)
         translation = a64[:, [0, 2]] * cfg.translation_limit_mm_s
         rotation = a64[:, [1, 3]] * math.radians(cfg.rotation_limit_deg_s)
-        self.prev_tracking = self._tracking()
+        self.prev_tracking = self._last_tracking
         self.sim.step(translation, rotation, cfg.dt)
         self.prev_action = action.clone()
         self.step_count += 1
@@ -338,6 +344,8 @@ class ThromboNavEnv(EnvBase):
             terminated=reached.unsqueeze(1),
             truncated=truncated.unsqueeze(1),
             episode=episode,
+            tip=tip,
+            force_n=force,
         )
 
     # ---------------------------------------------------------------------------------- rendering

@@ -191,13 +191,18 @@ class RodScene:
     extras: dict = field(default_factory=dict)
 
 
-def make_scene(insertion_points: np.ndarray, insertion_directions: np.ndarray, device="cpu", **kw) -> RodScene:
-    """Scene arrays from numpy (E, 3) points and directions; builds a deterministic reference normal."""
+def reference_normals(insertion_directions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(unit directions, deterministic unit normals perpendicular to them), both (E, 3)."""
     dirs = np.asarray(insertion_directions, dtype=np.float64)
     dirs = dirs / np.linalg.norm(dirs, axis=1, keepdims=True)
     helper = np.where(np.abs(dirs[:, 2:3]) < 0.9, np.array([[0.0, 0.0, 1.0]]), np.array([[1.0, 0.0, 0.0]]))
     normal = np.cross(dirs, helper)
-    normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+    return dirs, normal / np.linalg.norm(normal, axis=1, keepdims=True)
+
+
+def make_scene(insertion_points: np.ndarray, insertion_directions: np.ndarray, device="cpu", **kw) -> RodScene:
+    """Scene arrays from numpy (E, 3) points and directions; builds a deterministic reference normal."""
+    dirs, normal = reference_normals(insertion_directions)
 
     def v3(a):
         return wp.array(np.asarray(a, dtype=np.float64), dtype=wp.vec3d, device=device)
