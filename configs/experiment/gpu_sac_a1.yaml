@@ -1,0 +1,27 @@
+# @package _global_
+# Single-task SAC on A1 across all ten patients, sized for one 10-minute command on one H100
+# (scripts/gpu_session.sh sac_a1). The paper's single-task SAC reached 100% on A1 after 2.5e5
+# exploration steps; this profile gives it 3e5, with many parallel environments, a short heat-up
+# and stEVE's update-to-data ratio (1 update per 20 exploration steps) on larger batches.
+task: A1
+env:
+  num_envs: 256
+  device: cuda
+  patients: all
+algo:
+  heatup_steps: 20000
+  updates_per_step: 0.05
+  batch_size: 64
+training:
+  total_steps: 300000
+  steps_per_collect: 20
+  eval_every_steps: 50000
+  eval_episodes: 250
+  eval_num_envs: 250
+  checkpoint_every_steps: 50000
+  log_every_steps: 10000
+replay:
+  capacity: 1000000
+logger:
+  tensorboard: true
+  console: true
