@@ -10,6 +10,7 @@ from envs.tasks import TASK_NAMES
 from kernels.rod_solver import RodSolverConfig
 
 TIP_DEVICES = ("guidewire", "leading")
+EPISODE_SCHEDULES = ("random", "balanced")
 
 
 @dataclass(frozen=True)
@@ -44,6 +45,10 @@ class EnvConfig:
     #: If set, start and target are redrawn until their (unscaled) centreline path is at most this
     #: long, mm: a curriculum/test option giving short episodes; None keeps the paper's draws.
     max_start_target_path_mm: float | None = None
+    #: "random" draws each episode's patient and task; "balanced" cycles through every
+    #: (patient, task) pair by the episode's global index (evaluation: equal coverage, and the same
+    #: episodes for any number of environments). Starts, targets and scales stay seeded draws.
+    episode_schedule: str = "random"
     reward: RewardConfig = field(default_factory=RewardConfig)
     rod: RodSolverConfig = field(default_factory=RodSolverConfig)
 
@@ -69,6 +74,7 @@ class EnvConfig:
             ("rotation_limit_deg_s", self.rotation_limit_deg_s > 0, "> 0"),
             ("catheter_lag_mm", self.catheter_lag_mm >= 0, ">= 0"),
             ("tip_device", self.tip_device in TIP_DEVICES, f"one of {TIP_DEVICES}"),
+            ("episode_schedule", self.episode_schedule in EPISODE_SCHEDULES, f"one of {EPISODE_SCHEDULES}"),
         ]
         limit = self.max_start_target_path_mm
         checks.append(

@@ -28,7 +28,11 @@ words it as remaining / initial for unsuccessful episodes; its reported numbers 
 episode succeeded) match stEVE's definition, which we use.
 
 Episode draws are seeded per (seed, environment, episode number), so an environment's k-th
-episode is the same whatever the agent did before: two agents face identical episodes.
+episode is the same whatever the agent did before: two agents face identical episodes. With
+`EnvConfig.episode_schedule = "balanced"` (evaluation), episode k of environment i has the global
+index g = k * E + i, its (patient, task) pair is `balanced_pair(g, ...)` (every pair in turn) and
+its other draws come from (seed, g): the first N episodes in (k, i) order are then the same N
+episodes for any number of environments E.
 """
 
 from __future__ import annotations
@@ -62,6 +66,20 @@ EPISODE_KEYS = (
     "episode_fault",
     "episode_steps",
 )
+
+
+#: Stream tag of the balanced schedule's generators (keeps them apart from the random schedule's).
+BALANCED_STREAM = 0xBA1A
+
+
+def balanced_pair(index: int, num_patients: int, num_tasks: int) -> tuple[int, int]:
+    """(patient, task) of global episode `index` under the balanced schedule.
+
+    Tasks cycle fastest, so the first `num_tasks` episodes cover every task, and each block of
+    num_patients * num_tasks episodes covers every (patient, task) pair exactly once.
+    """
+    pair = int(index) % (num_patients * num_tasks)
+    return pair // num_tasks, pair % num_tasks
 
 
 class ThromboNavEnv(EnvBase):
@@ -162,8 +180,15 @@ class ThromboNavEnv(EnvBase):
         self.episode_count[:] = 0
         return seed
 
+    def episode_index(self, env_id: int) -> int:
+        """Global index of env `env_id`'s next episode: episode number * E + env_id."""
+        return int(self.episode_count[env_id]) * self.num_envs + int(env_id)
+
     def episode_rng(self, env_id: int) -> np.random.Generator:
-        """The generator of env `env_id`'s next episode: a function of (seed, env, episode number) only."""
+        """The generator of env `env_id`'s next episode: a function of (seed, env, episode number) only
+        (of (seed, global episode index) under the balanced schedule)."""
+        if self.config.episode_schedule == "balanced":
+            return np.random.default_rng([self.seed_value, BALANCED_STREAM, self.episode_index(env_id)])
         return np.random.default_rng([self.seed_value, int(env_id), int(self.episode_count[env_id])])
 
     # ---------------------------------------------------------------------------------- episodes
@@ -172,9 +197,12 @@ class ThromboNavEnv(EnvBase):
         starts, targets_scaled, radii, tasks, patients, boxes = [], [], [], [], [], []
         for env_id in env_ids:
             rng = self.episode_rng(env_id)
+            if cfg.episode_schedule == "balanced":
+                p, t = balanced_pair(self.episode_index(env_id), len(self.patients), len(self.tasks))
+            else:
+                p, t = int(rng.integers(len(self.patients))), int(rng.integers(len(self.tasks)))
             self.episode_count[env_id] += 1
-            p = int(rng.integers(len(self.patients)))
-            task = self.tasks[int(rng.integers(len(self.tasks)))]
+            task = self.tasks[t]
             lo, hi = cfg.scale_range
             width, height = (rng.uniform(lo, hi), rng.uniform(lo, hi)) if cfg.augment else (1.0, 1.0)
             vasc = self.patients[p]
