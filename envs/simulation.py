@@ -81,7 +81,6 @@ class BatchSimulator:
         wire: DeviceSpec | None = None,
         scale_range: tuple[float, float] = (0.7, 1.3),
         walls=None,
-        use_cuda_graph: bool = True,
         settle_substeps: int = 10,
         settle_dt: float = 1.0 / 75.0,
     ) -> None:
@@ -90,9 +89,7 @@ class BatchSimulator:
         self.vasculatures = list(vasculatures)
         self.num_envs = num_envs
         self.scale_range = scale_range
-        self.use_cuda_graph = use_cuda_graph and self.torch_device.type == "cuda"
         self.settle_substeps, self.settle_dt = settle_substeps, settle_dt  # relaxation after each reset
-        self._graph, self._graph_dt = None, None
         self.walls = walls or walls_for(self.vasculatures, scale_range, self.wp_device)
         self.paths = PathfinderBatch(self.vasculatures, device=self.wp_device)
         self.model = RodModel(catheter, wire, device=self.wp_device)
@@ -239,18 +236,9 @@ class BatchSimulator:
     def step(self, translation_mm_s: torch.Tensor, rotation_rad_s: torch.Tensor, dt: float) -> None:
         """Advance every environment by `dt` seconds under (E, 2) proximal velocities.
 
-        On CUDA the whole sub-step loop is recorded once as a CUDA graph and replayed (no host
-        synchronisation inside a step); the graph is re-recorded if `dt` changes.
+        On CUDA the solver replays the whole sub-step loop as a recorded graph (no host
+        synchronisation inside a step; `RodSolverConfig.cuda_graphs`).
         """
         self.translation.copy_(translation_mm_s)
         self.rotation.copy_(rotation_rad_s)
-        if not self.use_cuda_graph:
-            self.solver.step(self.state, self.control, self.scene, dt)
-            return
-        if self._graph is None or self._graph_dt != dt:
-            self.solver.step(self.state, self.control, self.scene, dt)  # a real step; loads the modules
-            with wp.ScopedCapture(device=self.wp_device) as capture:  # records without running
-                self.solver.step(self.state, self.control, self.scene, dt)
-            self._graph, self._graph_dt = capture.graph, dt
-            return
-        wp.capture_launch(self._graph)
+        self.solver.step(self.state, self.control, self.scene, dt)

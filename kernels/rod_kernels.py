@@ -840,6 +840,23 @@ def finish_substep(
 
 
 @wp.kernel
+def freeze_unmasked(mask: wp.array(dtype=wp.int32), fault: wp.array(dtype=wp.int32), saved: wp.array(dtype=wp.int32)):
+    """Save every fault flag and freeze (flag 2) the environments outside `mask`."""
+    e = wp.tid()
+    saved[e] = fault[e]
+    if mask[e] == 0:
+        fault[e] = 2
+
+
+@wp.kernel
+def unfreeze_unmasked(mask: wp.array(dtype=wp.int32), fault: wp.array(dtype=wp.int32), saved: wp.array(dtype=wp.int32)):
+    """Restore the saved fault flags of the environments outside `mask`."""
+    e = wp.tid()
+    if mask[e] == 0:
+        fault[e] = saved[e]
+
+
+@wp.kernel
 def clear_contacts(chain_info: wp.array2d(dtype=wp.int32), ch_gap: wp.array2d(dtype=wp.float64)):
     """No walls: every node is free of contact (used for reference beam cases)."""
     e, p = wp.tid()

@@ -55,6 +55,7 @@ import warp as wp
 
 from kernels import rod_kernels as K
 from kernels.devices import DeviceSpec, guidewire_035, neuron_max_088
+from kernels.graphs import GraphCache
 from kernels.sdf import SignedDistanceField
 
 CATHETER, WIRE = 0, 1
@@ -75,6 +76,7 @@ class RodSolverConfig:
     max_node_step_mm: float = 1.0  # trust region of one Newton step (no node jumps through a wall)
     max_penetration_mm: float = 0.05  # deeper penetration is projected out at the end of each sub-step
     wall_skip_margin_mm: float = 0.5  # nodes provably farther than this from every wall skip the SDF query
+    cuda_graphs: bool = True  # on CUDA, replay step and settle as recorded graphs (kernels/graphs.py)
 
     def __post_init__(self) -> None:
         checks = [
@@ -236,6 +238,9 @@ class RodSolver:
         self.tw_grad, self.tw_hess, self.tw_c, self.tw_d = (z((e, n), wp.float64) for _ in range(4))
         self.band = z((e, 3 * n, K.BAND + 1), wp.float64)
         self.rhs = z((e, 3 * n), wp.float64)
+        self.settle_mask, self.saved_fault = z(e, wp.int32), z(e, wp.int32)
+        self.zero_control = self.make_control()
+        self.graphs = GraphCache(dev, enabled=self.config.cuda_graphs)
 
     # ----------------------------------------------------------------------------------- allocation
     def make_state(self) -> RodState:
@@ -342,23 +347,22 @@ class RodSolver:
 
         Used after a reset: devices laid straight along a centreline (a J-tip too) relax to their
         rest shape against the walls before the first observation. Other environments are frozen
-        through the fault flag, which every state-changing kernel honours, and then restored.
+        through the fault flag, which every state-changing kernel honours, and then restored. The
+        launches read the mask from a persistent array, so on CUDA they replay as one graph.
         """
         mask = np.asarray(env_mask, dtype=bool)
         if substeps <= 0 or not mask.any():
             return
-        fault = state.fault.numpy().copy()
-        frozen = np.where(mask, fault, 2).astype(np.int32)
-        state.fault.assign(frozen)
-        control = RodControl(
-            translation_mm_s=wp.zeros((self.num_envs, 2), dtype=wp.float64, device=self.model.device),
-            rotation_rad_s=wp.zeros((self.num_envs, 2), dtype=wp.float64, device=self.model.device),
-            external_force=wp.zeros((self.num_envs, self.model.num_nodes), dtype=wp.vec3d, device=self.model.device),
-        )
+        self.settle_mask.assign(mask.astype(np.int32))
+        key = ("settle", int(substeps), float(dt))
+        self.graphs.run(key, (state, scene), lambda: self._settle_launches(state, scene, substeps, dt))
+
+    def _settle_launches(self, state: RodState, scene: RodScene, substeps: int, dt: float) -> None:
+        e, dev = self.num_envs, self.model.device
+        wp.launch(K.freeze_unmasked, dim=e, inputs=[self.settle_mask, state.fault, self.saved_fault], device=dev)
         for _ in range(substeps):
-            self.substep(state, control, scene, dt)
-        after = state.fault.numpy()
-        state.fault.assign(np.where(mask, after, fault).astype(np.int32))
+            self.substep(state, self.zero_control, scene, dt)
+        wp.launch(K.unfreeze_unmasked, dim=e, inputs=[self.settle_mask, state.fault, self.saved_fault], device=dev)
         self.feed_vel.zero_()
         self._place(state, scene)
 
@@ -588,7 +592,15 @@ class RodSolver:
             )
 
     def step(self, state: RodState, control: RodControl, scene: RodScene, dt: float) -> None:
-        """Advance by `dt` seconds (one environment step) in `config.substeps` sub-steps."""
+        """Advance by `dt` seconds (one environment step) in `config.substeps` sub-steps.
+
+        On CUDA (with `config.cuda_graphs`) the whole sub-step loop replays as one recorded graph:
+        no host synchronisation inside a step.
+        """
+        key = ("step", float(dt))
+        self.graphs.run(key, (state, control, scene), lambda: self._step_launches(state, control, scene, dt))
+
+    def _step_launches(self, state: RodState, control: RodControl, scene: RodScene, dt: float) -> None:
         h = dt / self.config.substeps
         for _ in range(self.config.substeps):
             self.substep(state, control, scene, h)
