@@ -13,7 +13,7 @@ from typing import Any
 
 from algos.checkpoint import load_checkpoint
 from algos.evaluation import RandomPolicy, run_episodes, summarise
-from algos.registry import make_agent
+from algos.registry import agent_from_checkpoint
 from algos.replay import (
     DATASET_META,
     SEGMENT_END_KEY,
@@ -36,19 +36,15 @@ def collect_dataset(
     device: str = "cpu",
     random_actions: bool = False,
 ) -> dict[str, Any]:
-    """Run the checkpoint's agent (or random actions) for `episodes` episodes and write the dataset."""
+    """Run the checkpoint's agent (or random actions) for `episodes` episodes and write the dataset.
+
+    Returns the per-task summary, the per-episode records (`algos.evaluation.run_episodes`), the
+    number of transitions written and the dataset path.
+    """
     if (Path(out) / DATASET_META).exists():
         raise DatasetError(f"{out}: a dataset already exists here; choose another path")
     payload = load_checkpoint(checkpoint)
-    agent = make_agent(
-        payload["algo"],
-        payload["algo_config"],
-        obs_dim=OBS_DIM,
-        action_dim=ACTION_DIM,
-        num_tasks=NUM_TASKS,
-        device=device,
-    )
-    agent.load_state_dict(payload["agent"])
+    agent = agent_from_checkpoint(payload, device)
     env_config = EnvConfig.from_dict(payload["env_config"])
     env = make_env(env_config, num_envs, device, seed, agent)
     policy = RandomPolicy(ACTION_DIM, seed) if random_actions else agent.policy(explore=explore)
@@ -67,7 +63,12 @@ def collect_dataset(
         "random_actions": random_actions,
     }
     save_trajectory_dataset(out, transitions, OBS_DIM, ACTION_DIM, NUM_TASKS, _jsonable(config))
-    return {"summary": summarise(records), "transitions": int(transitions.shape[0]), "out": str(out)}
+    return {
+        "summary": summarise(records),
+        "records": records,
+        "transitions": int(transitions.shape[0]),
+        "out": str(out),
+    }
 
 
 def _jsonable(value):

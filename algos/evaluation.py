@@ -42,24 +42,37 @@ class RandomPolicy(TensorDictModuleBase):
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         shape = (*tensordict.batch_size, self.action_dim)
         action = torch.rand(shape, generator=self.generator) * 2.0 - 1.0
-        tensordict.set("action", action.to(tensordict.device or "cpu"))
+        device = tensordict.device
+        if device is None and "observation" in tensordict.keys():
+            device = tensordict.get("observation").device  # a TD without a device: follow the data
+        tensordict.set("action", action.to(device or "cpu"))
         return tensordict
 
 
+def mean_sd(values) -> tuple[float, float]:
+    """Mean and sample standard deviation (ddof = 1; NaN below two values, both NaN for none)."""
+    values = np.asarray(values, dtype=np.float64)
+    if values.size == 0:
+        return math.nan, math.nan
+    return float(values.mean()), float(values.std(ddof=1)) if values.size > 1 else math.nan
+
+
 def _summary(records: list[dict[str, float]]) -> dict[str, float]:
-    success = np.array([r["episode_success"] for r in records])
-    time_s = np.array([r["episode_procedure_time_s"] for r in records])
-    out = {
-        "episodes": float(len(records)),
-        "success_rate": float(success.mean()),
-        "procedure_time_s": float(time_s[success > 0.5].mean()) if success.any() else math.nan,
-        "path_ratio": float(np.mean([r["episode_path_ratio"] for r in records])),
-        "mean_tip_force_n": float(np.mean([r["episode_mean_tip_force_n"] for r in records])),
-        "peak_tip_force_n": float(np.max([r["episode_peak_tip_force_n"] for r in records])),
-        "trajectory_length_mm": float(np.mean([r["episode_trajectory_length_mm"] for r in records])),
-        "steps": float(np.mean([r["episode_steps"] for r in records])),
-        "fault_rate": float(np.mean([r["episode_fault"] for r in records])),
-    }
+    column = lambda key: np.array([r[key] for r in records], dtype=np.float64)  # noqa: E731
+    success = column("episode_success") > 0.5
+    out = {"episodes": float(len(records)), "successful_episodes": float(success.sum())}
+    for name, values in (
+        ("success_rate", success.astype(np.float64)),
+        ("procedure_time_s", column("episode_procedure_time_s")[success]),  # successful episodes only
+        ("path_ratio", column("episode_path_ratio")),
+        ("mean_tip_force_n", column("episode_mean_tip_force_n")),
+        ("peak_tip_force_n_mean", column("episode_peak_tip_force_n")),
+    ):
+        out[name], out[f"{name}_sd"] = mean_sd(values)
+    out["peak_tip_force_n"] = float(column("episode_peak_tip_force_n").max())
+    out["trajectory_length_mm"] = float(column("episode_trajectory_length_mm").mean())
+    out["steps"] = float(column("episode_steps").mean())
+    out["fault_rate"] = float(column("episode_fault").mean())
     return out
 
 
@@ -75,7 +88,11 @@ def run_episodes(
     and, if `record_keys` is given, their transitions (flat [N], episodes contiguous, same order).
 
     Environment i runs its episodes 0..K-1 (K = ceil(num_episodes / E)); episodes are taken in
-    (episode number, environment) order, so the set depends only on `seed`, E and `num_episodes`.
+    (episode number, environment) order, so the set depends only on `seed`, E and `num_episodes`
+    (only on `seed` and `num_episodes` under the env's balanced schedule). A record holds the
+    episode metrics (`EPISODE_KEYS`), where it ran ("episode_index" k * E + i, "env_id",
+    "episode_number"), its task and patient, and how it started ("initial_path_length_mm",
+    "start_tip_{x,y,z}_mm"), by which two agents' episodes can be checked to be the same.
     """
     if not isinstance(num_episodes, int) or num_episodes < 1:
         raise ValueError(f"num_episodes = {num_episodes!r} is invalid; must be an int >= 1")
@@ -86,6 +103,14 @@ def run_episodes(
     running: list[list[TensorDictBase]] = [[] for _ in range(num_envs)]
     td = env.reset()
     config = getattr(getattr(env, "base_env", env), "config", None)
+    patient_names = list(config.patients) if config is not None else None
+    start_path_mm, start_tip_mm = np.zeros(num_envs), np.zeros((num_envs, 3))
+
+    def note_starts(observation: TensorDictBase, env_ids: list[int]) -> None:
+        start_path_mm[env_ids] = observation["path_length_mm"][env_ids, 0].double().cpu().numpy()
+        start_tip_mm[env_ids] = observation["tip_position_mm"][env_ids].double().cpu().numpy()
+
+    note_starts(td, list(range(num_envs)))
     step_budget = MAX_STEPS_FACTOR * per_env * (config.max_steps if config is not None else 1000)
     for _ in range(step_budget):
         td = policy(td)
@@ -96,18 +121,28 @@ def run_episodes(
             for env_id in range(num_envs):
                 if len(finished[env_id]) < per_env:
                     running[env_id].append(step[env_id].clone())
-        done = nxt["done"].reshape(num_envs)
-        for env_id in torch.nonzero(done).flatten().tolist():
+        done_ids = torch.nonzero(nxt["done"].reshape(num_envs)).flatten().tolist()
+        for env_id in done_ids:
             if len(finished[env_id]) < per_env:
                 record = {key: float(nxt[key][env_id]) for key in EPISODE_KEYS}
-                record["task_index"] = int(nxt["task_index"][env_id])
-                record["episode_number"] = len(finished[env_id])
-                record["env_id"] = env_id
+                task_index, patient_index = int(nxt["task_index"][env_id]), int(nxt["patient_index"][env_id])
+                record.update(
+                    episode_index=len(finished[env_id]) * num_envs + env_id,
+                    env_id=env_id,
+                    episode_number=len(finished[env_id]),
+                    task_index=task_index,
+                    task=TASK_NAMES[task_index],
+                    patient=patient_names[patient_index] if patient_names else str(patient_index),
+                    initial_path_length_mm=float(start_path_mm[env_id]),
+                    **{f"start_tip_{axis}_mm": float(start_tip_mm[env_id, i]) for i, axis in enumerate("xyz")},
+                )
                 steps = torch.stack(running[env_id]) if record_keys is not None else None
                 running[env_id] = []
                 finished[env_id].append((record, steps))
         if all(len(f) >= per_env for f in finished):
             break
+        if done_ids:
+            note_starts(td_next, done_ids)
         td = td_next
     else:
         raise RuntimeError(f"evaluation did not finish {num_episodes} episodes in {step_budget} steps")
@@ -117,14 +152,35 @@ def run_episodes(
     return records, transitions
 
 
-def summarise(records: list[dict]) -> dict[str, dict[str, float]]:
-    """{"all": metrics, task name: metrics, ...} for the tasks present in `records`."""
-    out = {"all": _summary(records)}
-    for index, name in enumerate(TASK_NAMES):
-        of_task = [r for r in records if r["task_index"] == index]
-        if of_task:
-            out[name] = _summary(of_task)
-    return out
+#: How episodes can be grouped (`group_records`, `summarise`): by task or by patient.
+GROUPINGS = ("task", "patient")
+
+
+def group_records(records: list[dict], by: str = "task") -> dict[str, list[dict]]:
+    """{"all": every record, group: its records, ...}: tasks in TASK_NAMES order, patients sorted."""
+    if by not in GROUPINGS:
+        raise ValueError(f"by = {by!r} is invalid; must be one of {GROUPINGS}")
+    if by == "task":
+        names = [TASK_NAMES[i] for i in sorted({r["task_index"] for r in records})]
+        key = lambda r: TASK_NAMES[r["task_index"]]  # noqa: E731
+    else:
+        names = sorted({r["patient"] for r in records})
+        key = lambda r: r["patient"]  # noqa: E731
+    groups = {"all": list(records), **{name: [] for name in names}}
+    for record in records:
+        groups[key(record)].append(record)
+    return groups
+
+
+def summarise(records: list[dict], by: str = "task") -> dict[str, dict[str, float]]:
+    """{"all": metrics, group: metrics, ...} per task or per patient (`group_records`).
+
+    Each metric is the mean over the group's episodes (procedure time over its successful ones),
+    with its sample standard deviation under "<name>_sd"; "peak_tip_force_n" is the largest peak.
+    """
+    if not records:
+        raise ValueError("summarise needs at least one episode record")
+    return {name: _summary(group) for name, group in group_records(records, by).items()}
 
 
 def evaluate(env: EnvBase, policy: TensorDictModuleBase, num_episodes: int, seed: int) -> dict[str, dict[str, float]]:

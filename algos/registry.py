@@ -39,3 +39,23 @@ def make_agent(
     if not isinstance(agent, Agent):
         raise TypeError(f"builder of {name!r} returned {type(agent).__name__}, not an algos.agent.Agent")
     return agent
+
+
+def agent_from_checkpoint(payload: dict[str, Any], device="cpu") -> Agent:
+    """The trained agent of a checkpoint payload (`algos.checkpoint.load_checkpoint` of a
+    `scripts/train.py` best.pt or latest.pt), built from its stored config, with its weights."""
+    from envs.thrombonav_env import ACTION_DIM, NUM_TASKS, OBS_DIM
+
+    missing = [key for key in ("algo", "algo_config", "agent") if key not in payload]
+    if missing:
+        raise ValueError(f"checkpoint payload lacks {missing}: not written by scripts/train.py")
+    agent = make_agent(
+        payload["algo"],
+        payload["algo_config"],
+        obs_dim=OBS_DIM,
+        action_dim=ACTION_DIM,
+        num_tasks=NUM_TASKS,
+        device=device,
+    )
+    agent.load_state_dict(payload["agent"])
+    return agent

@@ -158,13 +158,14 @@ def compose_config(overrides: list[str], config_name: str = "config") -> dict[st
 
 
 # ------------------------------------------------------------------------------------------ pieces
-def make_env(env_config: EnvConfig, num_envs: int, device: str, seed: int, agent: Agent) -> TransformedEnv:
-    """The batched env with `InitTracker` (episode starts) and the agent's recurrent-state primer."""
+def make_env(env_config: EnvConfig, num_envs: int, device: str, seed: int, agent: Agent | None) -> TransformedEnv:
+    """The batched env with `InitTracker` (episode starts) and the agent's recurrent-state primer
+    (none for `agent=None`, e.g. random actions)."""
     if not isinstance(num_envs, int) or num_envs < 1:
         raise ValueError(f"env.num_envs = {num_envs!r} is invalid; must be an int >= 1")
     base = ThromboNavEnv(batch_size=[num_envs], device=device, config=env_config, seed=seed)
     transforms = [InitTracker()]
-    primer = agent.make_primer()
+    primer = agent.make_primer() if agent is not None else None
     if primer is not None:
         transforms.append(primer)
     return TransformedEnv(base, Compose(*transforms))

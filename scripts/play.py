@@ -27,7 +27,7 @@ from envs.io_utils import atomic_write_bytes  # noqa: E402
 from envs.render import path_length_plot_png, record_episode, write_gif  # noqa: E402
 from envs.scripted import ScriptedController  # noqa: E402
 from envs.tasks import TASK_NAMES  # noqa: E402
-from envs.thrombonav_env import ACTION_DIM, NUM_TASKS, OBS_DIM, ThromboNavEnv  # noqa: E402
+from envs.thrombonav_env import ACTION_DIM, ThromboNavEnv  # noqa: E402
 
 
 def build(args):
@@ -39,19 +39,12 @@ def build(args):
         overrides["scale_range"] = (args.scale, args.scale)
     if args.checkpoint is not None:
         from algos.checkpoint import load_checkpoint
-        from algos.registry import make_agent
+        from algos.registry import agent_from_checkpoint
         from algos.training import make_env
 
         payload = load_checkpoint(args.checkpoint)
         env_values = dict(payload["env_config"], **overrides)
-        agent = make_agent(
-            payload["algo"],
-            payload["algo_config"],
-            obs_dim=OBS_DIM,
-            action_dim=ACTION_DIM,
-            num_tasks=NUM_TASKS,
-        )
-        agent.load_state_dict(payload["agent"])
+        agent = agent_from_checkpoint(payload)
         agent.eval()
         env = make_env(EnvConfig.from_dict(env_values), 1, "cpu", args.seed, agent)
         return env, agent.policy(explore=False), payload["algo"]

@@ -1,0 +1,143 @@
+"""Run several agents on the same fixed evaluation episodes (the paper's evaluation protocol).
+
+Robertshaw et al. 2025 ("Training and evaluation"): 250 evaluation episodes over the ten patients
+and five tasks, the policy's mean action, success rate, procedure time and path ratio. Here the
+episodes come from the environment's balanced schedule (`EnvConfig.episode_schedule`): every
+(patient, task) pair in turn, starts and targets drawn from the evaluation seed, no scale
+augmentation, so every agent, and the uniform-random baseline ("random"), faces identical
+episodes whatever its batch size. A held-out list names patients kept out of training (the
+generalisation test: train on 8, evaluate on 2); agents that trained on one of them are refused.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from algos.checkpoint import load_checkpoint
+from algos.evaluation import RandomPolicy, run_episodes
+from algos.registry import agent_from_checkpoint
+from algos.training import make_env
+from envs.anatomy.patients import list_patients
+from envs.config import EnvConfig
+from envs.tasks import TASK_NAMES
+from envs.thrombonav_env import ACTION_DIM
+
+RANDOM = "random"
+#: Options the evaluation sets itself: fixed episodes, no augmentation.
+EVALUATION_OPTIONS = {"episode_schedule": "balanced", "augment": False}
+
+
+@dataclass(frozen=True)
+class AgentSource:
+    """An agent to evaluate: a scripts/train.py checkpoint, or uniform random actions."""
+
+    name: str
+    checkpoint: Path | None = None
+    payload: dict[str, Any] = field(default_factory=dict, repr=False, compare=False)
+
+    @property
+    def is_random(self) -> bool:
+        return self.checkpoint is None
+
+    def describe(self) -> dict[str, Any]:
+        if self.is_random:
+            return {"name": self.name, "checkpoint": None, "algo": RANDOM}
+        env = self.payload.get("env_config", {})
+        return {
+            "name": self.name,
+            "checkpoint": str(self.checkpoint),
+            "algo": self.payload["algo"],
+            "trained_env_steps": self.payload.get("counters", {}).get("env_steps"),
+            "trained_tasks": list(env.get("tasks", [])),
+            "trained_patients": list(env.get("patients", [])),
+        }
+
+
+def load_agent_sources(agents: Sequence[str], names: Sequence[str] | None = None) -> list[AgentSource]:
+    """Checkpoint paths or "random", named by `names` or else by algorithm (made unique with _2, _3...)."""
+    if not agents:
+        raise ValueError("agents is empty; give one or more checkpoints (best.pt / latest.pt) or 'random'")
+    if names is not None and len(names) != len(agents):
+        raise ValueError(f"names has {len(names)} entries for {len(agents)} agents; give one name per agent")
+    if names is not None and len(set(map(str, names))) != len(names):
+        raise ValueError(f"names {list(names)} repeat a name; agent names must be unique")
+    sources = []
+    for number, agent in enumerate(agents):
+        agent = str(agent)
+        payload = {} if agent == RANDOM else load_checkpoint(agent)
+        name = str(names[number]) if names is not None else (RANDOM if agent == RANDOM else payload["algo"])
+        sources.append(AgentSource(name, None if agent == RANDOM else Path(agent), payload))
+    taken: dict[str, int] = {}
+    unique = []
+    for source in sources:
+        taken[source.name] = taken.get(source.name, 0) + 1
+        name = source.name if taken[source.name] == 1 else f"{source.name}_{taken[source.name]}"
+        unique.append(AgentSource(name, source.checkpoint, source.payload))
+    return unique
+
+
+def _choose(value, trained: Sequence[str], every: Sequence[str], what: str) -> tuple[str, ...]:
+    if value in (None, "trained"):
+        return tuple(trained)
+    if value == "all":
+        return tuple(every)
+    chosen = (value,) if isinstance(value, str) else tuple(value)
+    unknown = [v for v in chosen if v not in every]
+    if unknown or not chosen:
+        raise ValueError(f"{what} = {value!r} is invalid; must be 'trained', 'all' or a list of {', '.join(every)}")
+    return chosen
+
+
+def evaluation_env_config(
+    sources: Sequence[AgentSource],
+    tasks: str | Sequence[str] = "trained",
+    patients: str | Sequence[str] = "trained",
+    held_out: Sequence[str] = (),
+    options: dict[str, Any] | None = None,
+) -> EnvConfig:
+    """The evaluation environment: the first checkpoint's env settings (defaults for random only),
+    with the chosen tasks and patients ("trained": the first checkpoint's), the held-out patients
+    if given, `options` (EnvConfig fields), and the fixed-episode settings."""
+    first = next((s for s in sources if not s.is_random), None)
+    base = dict(first.payload["env_config"]) if first is not None else asdict(EnvConfig())
+    options = dict(options or {})
+    forced = sorted(set(options) & set(EVALUATION_OPTIONS))
+    if forced:
+        raise ValueError(f"env option(s) {forced} are fixed by the evaluation ({EVALUATION_OPTIONS}); remove them")
+    held_out = tuple(held_out or ())
+    if held_out:
+        if patients not in (None, "trained"):
+            raise ValueError(f"give either patients ({patients!r}) or held_out ({list(held_out)}), not both")
+        patients = held_out
+        for source in sources:
+            seen = sorted(set(held_out) & set(source.describe().get("trained_patients", [])))
+            if seen:
+                raise ValueError(f"agent {source.name!r} trained on held-out patient(s) {seen}")
+    base["tasks"] = _choose(tasks, base["tasks"], TASK_NAMES, "tasks")
+    base["patients"] = _choose(patients, base["patients"], list_patients(), "patients")
+    return EnvConfig.from_dict({**base, **options, **EVALUATION_OPTIONS})
+
+
+def evaluate_agents(
+    sources: Sequence[AgentSource],
+    env_config: EnvConfig,
+    episodes: int,
+    num_envs: int = 16,
+    device: str = "cpu",
+    seed: int = 1_000_003,
+) -> dict[str, list[dict]]:
+    """{agent name: per-episode records} of every agent on the same `episodes` fixed episodes."""
+    if env_config.episode_schedule != "balanced":
+        raise ValueError("evaluate_agents needs the balanced schedule (use evaluation_env_config)")
+    out = {}
+    for source in sources:
+        agent = None if source.is_random else agent_from_checkpoint(source.payload, device)
+        env = make_env(env_config, num_envs, device, seed, agent)
+        policy = RandomPolicy(ACTION_DIM, seed) if agent is None else agent.policy(explore=False)
+        records, _ = run_episodes(env, policy, episodes, seed)
+        env.close()
+        out[source.name] = records
+    return out

@@ -1,0 +1,54 @@
+"""End to end: a tiny `experiment=smoke` checkpoint and random actions through `scripts/evaluate.py`."""
+
+import csv
+import json
+import subprocess
+import sys
+from collections import Counter
+from pathlib import Path
+
+from algos.study.records import START_COLUMNS
+from algos.study.report import REPORT_FILES, run_evaluation
+from algos.training import compose_config, train
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def test_evaluate_script_runs_a_checkpoint_and_random_on_identical_episodes(tmp_path):
+    run_dir = tmp_path / "run"
+    overrides = ["algo=sac", "experiment=smoke", f"run_dir={run_dir}", "training.total_steps=100"]
+    overrides += ["training.eval_episodes=2", "logger.tensorboard=false", "logger.console=false"]
+    train(compose_config(overrides))
+    checkpoint = run_dir / "checkpoints" / "best.pt"
+    out = tmp_path / "eval"
+    command = [sys.executable, str(REPO / "scripts" / "evaluate.py"), f"agents=[{checkpoint},random]"]
+    command += ["episodes=6", "num_envs=4", "tasks=[A3L,A3R]", f"out={out}"]
+    proc = subprocess.run(command, cwd=REPO, capture_output=True, text=True, timeout=400)
+    assert proc.returncode == 0, f"evaluate.py failed ({proc.returncode}):\n{proc.stderr[-3000:]}"
+    assert "| A3L |" in proc.stdout and "| Mean |" in proc.stdout, f"no table printed:\n{proc.stdout[-2000:]}"
+    for name in REPORT_FILES:
+        assert (out / name).is_file() and (out / name).stat().st_size > 0, f"{name} missing or empty"
+
+    with open(out / "episodes.csv", newline="") as handle:
+        rows = list(csv.DictReader(handle))
+    by_agent = {agent: [r for r in rows if r["agent"] == agent] for agent in ("sac", "random")}
+    assert [len(v) for v in by_agent.values()] == [6, 6], {k: len(v) for k, v in by_agent.items()}
+    identity = ["episode_index", "task", "patient", *START_COLUMNS]
+    sac = [[r[k] for k in identity] for r in by_agent["sac"]]
+    rand = [[r[k] for k in identity] for r in by_agent["random"]]
+    assert sac == rand, f"the agents faced different episodes:\n{sac}\n{rand}"
+    assert Counter(r["task"] for r in by_agent["sac"]) == {"A3L": 3, "A3R": 3}, "episodes not balanced over tasks"
+    assert len({r["initial_path_length_mm"] for r in by_agent["sac"]}) == 6, "episodes repeat a start"
+
+    report = json.loads((out / "report.json").read_text())
+    assert report["compared"] == ["sac", "random"], report["compared"]
+    agents = {a["name"]: a for a in report["meta"]["agents"]}
+    assert agents["sac"]["trained_env_steps"] == 100 and agents["random"]["checkpoint"] is None, agents
+    with open(out / "p_values.csv", newline="") as handle:
+        p_rows = list(csv.DictReader(handle))
+    overall = [r for r in p_rows if r["grouping"] == "task" and r["group"] == "Mean" and r["metric"] == "path_ratio"]
+    assert len(overall) == 1 and float(overall[0]["pairs"]) == 6, overall
+
+    again = run_evaluation(tmp_path / "retab", records=out / "episodes.json")
+    assert (tmp_path / "retab" / "table.csv").read_text() == (out / "table.csv").read_text(), "re-tabulation differs"
+    assert again["meta"]["retabulated_from"].endswith("episodes.json"), again["meta"]
