@@ -11,6 +11,7 @@ fixed gentle action sequence; the wire and catheter node positions must agree to
 """
 
 import argparse
+import io
 import json
 import sys
 from pathlib import Path
@@ -53,12 +54,11 @@ def main() -> int:
     parser.add_argument("--cpu-reference", type=Path)
     parser.add_argument("--json", type=Path)
     parser.add_argument("--skip-cases", action="store_true")
+    parser.add_argument("--save-trajectory", type=Path, help="write this device's parity tips/nodes (npz)")
     args = parser.parse_args()
 
     if args.write_cpu_reference:
         tips, x = run_parity("cpu")
-        import io
-
         buf = io.BytesIO()
         np.savez_compressed(buf, tips=tips, x=x)
         atomic_write_bytes(args.write_cpu_reference, buf.getvalue())
@@ -77,7 +77,18 @@ def main() -> int:
     if args.cpu_reference:
         ref = np.load(args.cpu_reference)
         tips, x = run_parity(args.device)
-        tip_err = float(np.max(np.abs(tips - ref["tips"])))
+        per_step = np.abs(tips - ref["tips"]).max(axis=(1, 2))  # (steps,) worst env and axis
+        tip_err = float(per_step.max())
+        above = np.flatnonzero(per_step > PARITY_TOLERANCE_MM)
+        growth = ", ".join(f"{k}:{per_step[k]:.2g}" for k in (0, 9, 24, 49, 74, 99) if k < len(per_step))
+        print(
+            f"parity: worst tip error per step {growth}; first step above tolerance: "
+            f"{int(above[0]) if above.size else 'none'}"
+        )
+        if args.save_trajectory:
+            buf = io.BytesIO()
+            np.savez_compressed(buf, tips=tips, x=x)
+            atomic_write_bytes(args.save_trajectory, buf.getvalue())
         node_err = float(np.max(np.abs(x - ref["x"])))
         for name, err in (("parity_wire_tip_100_steps_mm", tip_err), ("parity_all_nodes_final_mm", node_err)):
             rows.append(

@@ -12,36 +12,51 @@ set -uo pipefail
 test -f /tmp/site/.complete || { echo "packages missing: redo the two-call unpack" >&2; exit 3; }
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1 WARP_CACHE_PATH=$PWD/.warp_cuda_cache
 OUT=${OUT:-outputs/gpu}
-mkdir -p "$OUT"
+RUNS=${RUNS:-/tmp/runs}  # full run directories stay on the machine; summaries are copied to $OUT
+mkdir -p "$OUT" "$RUNS"
+keep_run() {  # copy a run's small artefacts (the device tool brings back a limited number of files)
+  mkdir -p "$OUT/$1" && cp "$RUNS/$1"/metrics.csv "$RUNS/$1"/train.log "$OUT/$1"/ 2>/dev/null
+  tar czf "$OUT/$1/checkpoints.tgz" -C "$RUNS/$1" checkpoints/best.pt 2>/dev/null || true
+}
+trap 'tar czf "$OUT/warp_cuda_cache.tgz" .warp_cuda_cache 2>/dev/null' EXIT
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | tee "$OUT/gpu.txt"
 stage=${1:?stage: probe | bench | sac_a1 | gpu_short}
 shift
 case "$stage" in
   probe)
     python3 scripts/gpu_check.py --device cuda:0 --cpu-reference .device-carry/parity/parity_cpu.npz \
-      --json "$OUT/gpu_check.json" 2>&1 | tee "$OUT/gpu_check.log"
+      --save-trajectory "$OUT/parity_cuda.npz" --json "$OUT/gpu_check.json" 2>&1 | tee "$OUT/gpu_check.log"
     python3 scripts/bench_sim.py --device cuda:0 --num-envs 1 1024 4096 --steps 8 \
       --json "$OUT/bench_sim_probe.json" 2>&1 | tee "$OUT/bench_sim_probe.log"
-    python3 scripts/train.py algo=sac experiment=smoke env.device=cuda hydra.run.dir="$OUT/smoke_sac" \
-      2>&1 | tail -20
-    python3 scripts/train.py algo=tdmpc2 experiment=smoke env.device=cuda hydra.run.dir="$OUT/smoke_tdmpc2" \
-      2>&1 | tail -20
+    for algo in sac tdmpc2; do
+      python3 scripts/train.py algo=$algo experiment=smoke env.device=cuda hydra.run.dir="$RUNS/smoke_$algo" \
+        2>&1 | tail -20
+      keep_run smoke_$algo
+    done
     ;;
   bench)
-    python3 scripts/bench_sim.py --device cuda:0 --num-envs 1 64 256 1024 4096 16384 --steps 8 \
-      --json "$OUT/bench_sim_cuda.json" 2>&1 | tee "$OUT/bench_sim_cuda.log"
-    python3 scripts/soak.py --device cuda:0 --num-envs 4096 --steps 250 --check-every 25 \
-      --json "$OUT/soak_cuda.json" 2>&1 | tail -5
-    python3 scripts/bench_train.py --algo sac --device cuda --num-envs 256 1024 --steps 40 --updates 100 \
-      --json "$OUT/bench_train_sac.json" 2>&1 | tail -8
-    python3 scripts/bench_tdmpc2.py --device cuda --num-envs 1 16 256 1024 4096 \
-      --json "$OUT/bench_tdmpc2_cuda.json" 2>&1 | tail -15
+    timeout 60 python3 scripts/gpu_check.py --device cuda:0 --skip-cases \
+      --cpu-reference .device-carry/parity/parity_cpu.npz --save-trajectory "$OUT/parity_cuda.npz" \
+      --json "$OUT/gpu_parity.json" 2>&1 | tail -4
+    timeout 150 python3 scripts/bench_sim.py --device cuda:0 --num-envs 1 64 256 1024 4096 16384 --steps 8 \
+      --json "$OUT/bench_sim_cuda.json" 2>&1 | grep -v "^Module\|^Warp\|^ \|warn"
+    timeout 60 python3 scripts/soak.py --device cuda:0 --num-envs 4096 --steps 200 --check-every 25 \
+      --json "$OUT/soak_cuda.json" 2>&1 | tail -3
+    timeout 60 python3 scripts/train.py algo=sac experiment=smoke env.device=cuda hydra.run.dir="$RUNS/smoke_sac" \
+      2>&1 | tail -4
+    keep_run smoke_sac
+    timeout 90 python3 scripts/bench_train.py --algo sac --device cuda --num-envs 256 1024 --steps 20 --updates 100 \
+      --json "$OUT/bench_train_sac.json" 2>&1 | tail -5
+    timeout 60 python3 scripts/bench_tdmpc2.py --device cuda --num-envs 1 16 256 1024 4096 \
+      --json "$OUT/bench_tdmpc2_cuda.json" 2>&1 | tail -12
     ;;
   sac_a1)
-    python3 scripts/train.py algo=sac experiment=gpu_sac_a1 hydra.run.dir="$OUT/sac_a1" "$@" 2>&1 | tail -40
+    python3 scripts/train.py algo=sac experiment=gpu_sac_a1 hydra.run.dir="$RUNS/sac_a1" "$@" 2>&1 | tail -40
+    keep_run sac_a1
     ;;
   gpu_short)
-    python3 scripts/pipeline.py experiment=gpu_short hydra.run.dir="$OUT/gpu_short" "$@" 2>&1 | tail -60
+    python3 scripts/pipeline.py experiment=gpu_short hydra.run.dir="$RUNS/gpu_short" "$@" 2>&1 | tail -60
+    cp -r "$RUNS/gpu_short/report" "$OUT/" 2>/dev/null
     ;;
   *)
     echo "unknown stage '$stage'; valid: probe, bench, sac_a1, gpu_short" >&2

@@ -1,11 +1,11 @@
 # @package _global_
 # Single-task SAC on A1 across all ten patients, sized for one 10-minute command on one H100
 # (scripts/gpu_session.sh sac_a1). The paper's single-task SAC reached 100% on A1 after 2.5e5
-# exploration steps; this profile gives it 3e5, with many parallel environments, a short heat-up
+# exploration steps; this profile gives it up to 5e5 (or 7 minutes), with many parallel environments, a short heat-up
 # and stEVE's update-to-data ratio (1 update per 20 exploration steps) on larger batches.
 task: A1
 env:
-  num_envs: 256
+  num_envs: 512
   device: cuda
   patients: all
 algo:
@@ -13,7 +13,8 @@ algo:
   updates_per_step: 0.05
   batch_size: 64
 training:
-  total_steps: 300000
+  total_steps: 500000
+  time_limit_s: 420            # leaves room for start-up and the final evaluation in 10 minutes
   steps_per_collect: 20
   eval_every_steps: 50000
   eval_episodes: 250
