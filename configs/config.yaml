@@ -36,3 +36,8 @@ replay:
 hydra:
   job:
     chdir: false
+  # `-m` (multirun): one directory per sweep, and in it one per job, numbered in launch order; a job's
+  # overrides are in <job>/.hydra/overrides.yaml. scripts/aggregate_sweep.py tabulates a sweep.
+  sweep:
+    dir: outputs/sweeps/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${hydra.job.num}

@@ -1,28 +1,33 @@
 """Train an agent: `python scripts/train.py algo=sac [task=A1|all] [experiment=smoke] [resume=true]`.
 
 Thin Hydra entry point; the loop is `algos.training.train`. Writes checkpoints/, metrics.csv and
-tensorboard/ under the Hydra run dir (`hydra.run.dir=...`).
+tensorboard/ under the Hydra run dir (`hydra.run.dir=...`). With `-m` it runs a sweep (one job per
+combination, under `hydra.sweep.dir`; README "Sweeps"); the returned best evaluation success rate
+is the objective of the Optuna sweeper (configs/hydra/sweeper/).
 """
 
 import sys
 from pathlib import Path
 
 import hydra
+from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from algos.training import train  # noqa: E402
+from algos.training import apply_algo_overrides, train  # noqa: E402
 
 
 @hydra.main(config_path="../configs", config_name="config", version_base="1.3")
-def main(cfg: DictConfig) -> None:
-    result = train(OmegaConf.to_container(cfg, resolve=True))
+def main(cfg: DictConfig) -> float:
+    explicit = HydraConfig.get().overrides.task  # the experiment's per-algorithm settings do not undo these
+    result = train(apply_algo_overrides(OmegaConf.to_container(cfg, resolve=True), explicit))
     counters = result["counters"]
     print(
         f"\ndone: {counters['env_steps']} exploration steps, {counters['updates']} updates, "
         f"best eval success rate {counters['best_eval_success_rate']:.3f}; run dir {result['run_dir']}"
     )
+    return float(counters["best_eval_success_rate"])
 
 
 if __name__ == "__main__":

@@ -172,3 +172,14 @@ def test_tdmpc2_smoke_run_through_the_same_loop(tmp_path):
     names = {r["name"] for r in read_csv_log(tmp_path / "metrics.csv")}
     for name in ("eval/all/success_rate", "update/loss_consistency", "update/loss_termination"):
         assert name in names, f"{name} not logged; logged: {sorted(names)}"
+
+
+def test_command_line_settings_win_over_the_experiments_per_algorithm_ones():
+    # experiment=smoke sets algo.agent.lstm_hidden_size=32 for SAC (algo_overrides.sac); a command
+    # line or sweep value must not be undone by it, and the rest of the entry still applies
+    base = ["experiment=smoke", "algo=sac", "run_dir=unused"]
+    plain, swept = compose_config(base), compose_config([*base, "algo.agent.lstm_hidden_size=48"])
+    measured = (plain["algo"]["agent"]["lstm_hidden_size"], swept["algo"]["agent"]["lstm_hidden_size"])
+    assert measured == (32, 48), f"LSTM sizes (smoke, smoke + override) {measured}, expected (32, 48)"
+    assert swept["algo"]["agent"]["horizon"] == 6, f"smoke's SAC horizon not applied: {swept['algo']['agent']}"
+    assert "algo_overrides" not in swept, "algo_overrides left in the config (train() would apply it again)"
