@@ -263,11 +263,12 @@ def add_trajectories(
     N mod E transitions are dropped. The dataset must carry every key the buffer stores.
     """
     if len(buffer) > 0:
-        stored_keys = set(buffer.storage[0].keys(True, True))
+        # the buffer writes "index" itself, and segment ends are added below where a dataset has none
+        stored_keys = set(buffer.storage[0].keys(True, True)) - {"index", SEGMENT_END_KEY}
         missing = sorted(str(k) for k in stored_keys - set(transitions.keys(True, True)))
         if missing:
             raise DatasetError(f"dataset lacks key(s) {missing} that the replay buffer stores")
-        transitions = transitions.select(*stored_keys)
+        transitions = transitions.select(*stored_keys, *([SEGMENT_END_KEY] if SEGMENT_END_KEY in transitions else []))
     storage = buffer.storage
     if getattr(storage, "ndim", 1) == 1:
         buffer.extend(transitions)

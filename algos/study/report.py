@@ -59,9 +59,18 @@ def _notes(meta: dict[str, Any], compared: tuple[str, str] | None, episodes: int
     env = meta.get("env_config", {})
     patients, tasks = list(env.get("patients", [])), list(env.get("tasks", []))
     held_out = list(meta.get("held_out") or [])
+    if env.get("episode_schedule") == "balanced":
+        drawn = (
+            f"{episodes} episodes per agent, the same for every agent (seed {meta.get('seed')}, every patient x "
+            "task pair in turn, no scale augmentation, deterministic mean action)."
+        )
+    else:
+        drawn = (
+            f"{episodes} episodes, drawn as in training (seed {meta.get('seed')}, random patient and task, scale "
+            f"augmentation {'on' if env.get('augment') else 'off'}, deterministic mean action)."
+        )
     notes = [
-        f"{episodes} episodes per agent, the same for every agent (seed {meta.get('seed')}, every "
-        f"patient x task pair in turn, no scale augmentation, deterministic mean action).",
+        drawn,
         f"Patients: {', '.join(patients)}. Tasks: {', '.join(tasks)}.",
         (
             f"Held-out patients (not seen in training): {', '.join(held_out)}."

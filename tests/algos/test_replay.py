@@ -117,6 +117,21 @@ def test_dataset_round_trip_into_a_buffer(tmp_path):
     assert ends[:, -1].all(), f"the last step of every column should be a segment end: {ends[:, -1].tolist()}"
 
 
+def test_several_datasets_seed_one_buffer(tmp_path):
+    keys = transitions_for_replay(collector_batch(0, 1)).keys(True, True)
+    buffer = make_replay_buffer(capacity=90, num_envs=E, sequence_length=3, batch_size=16)
+    for number in range(3):  # the paper's protocol seeds from one dataset per single-task agent
+        flat = collector_batch(14 * number, 14)[0].select(*keys, strict=False)
+        save_trajectory_dataset(tmp_path / f"ds{number}", flat, OBS, 4, 5, {})
+        data, _ = load_trajectory_dataset(tmp_path / f"ds{number}", expected_obs_dim=OBS, expected_action_dim=4)
+        added = add_trajectories(buffer, data, num_columns=E)
+        assert added == 12, f"dataset {number}: added {added}, expected 12"
+    assert len(buffer) == 36, f"buffer holds {len(buffer)} transitions, expected 3 x 12"
+    ends = buffer[:][SEGMENT_END_KEY][..., 0]
+    assert ends[:, [3, 7, 11]].all(), f"every dataset chunk should end with a segment end: {ends.tolist()}"
+    check_slices(sample_sequences(buffer, 3))
+
+
 def test_dataset_errors_name_the_problem(tmp_path):
     flat = collector_batch(0, 7)[0].select("observation", "action", "task_index", "is_init", "next")
     save_trajectory_dataset(tmp_path / "ds", flat, OBS, 4, 5, {})
