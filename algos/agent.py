@@ -19,6 +19,7 @@ T = `sequence_length` (burn-in + learning horizon + 1).
 from __future__ import annotations
 
 import abc
+from collections.abc import Callable
 
 import torch
 from tensordict import TensorDictBase
@@ -52,6 +53,15 @@ class Agent(nn.Module, abc.ABC):
     @abc.abstractmethod
     def update(self, batch: TensorDictBase) -> dict[str, float]:
         """One optimisation step on a [B, T] batch of sub-trajectories; returns named scalars."""
+
+    def distribute(self, wrap: Callable[[nn.Module], nn.Module]) -> None:
+        """Compute `update`'s losses through `wrap(loss module)` from now on.
+
+        Data-parallel training (`algos/distributed.py`) passes DistributedDataParallel, which
+        all-reduces the gradients during backward. The wrapper shares the loss module's parameters;
+        `state_dict()` keys stay the same.
+        """
+        raise NotImplementedError(f"{type(self).__name__} does not support data-parallel training")
 
     def optimizer_state(self) -> dict:
         """Everything beyond `state_dict()` needed to resume exactly (optimisers, schedules, scalars)."""

@@ -88,12 +88,17 @@ class CheckpointManager:
     def load_latest(self, buffer: TensorDictReplayBuffer | None) -> dict[str, Any]:
         """The latest payload; fills `buffer` from its replay directory."""
         payload = load_checkpoint(self.latest_path)
-        if buffer is not None and payload.get("replay_dir"):
+        if buffer is not None:
+            self.load_replay(payload, buffer)
+        return payload
+
+    def load_replay(self, payload: dict[str, Any], buffer: TensorDictReplayBuffer) -> None:
+        """Fill `buffer` from the replay directory that `payload` (a latest.pt) names, if any."""
+        if payload.get("replay_dir"):
             replay_dir = self.directory / payload["replay_dir"]
             if not replay_dir.is_dir():
                 raise CheckpointError(f"{self.latest_path} names replay directory {replay_dir}, which is missing")
             buffer.loads(replay_dir)
-        return payload
 
     def save_best(self, payload: dict[str, Any]) -> None:
         save_checkpoint(self.best_path, payload)

@@ -34,7 +34,8 @@ from torchrl.envs import Compose, InitTracker, TransformedEnv
 
 from algos.agent import Agent
 from algos.checkpoint import CheckpointManager
-from algos.evaluation import RandomPolicy, evaluate, flatten_metrics
+from algos.distributed import QuietLogger, init_data_parallel
+from algos.evaluation import RandomPolicy, flatten_metrics
 from algos.logging import RunLogger
 from algos.registry import make_agent
 from algos.replay import (
@@ -194,6 +195,13 @@ class HeatupPolicy(TensorDictModuleBase):
         return tensordict
 
 
+def seed_everything(seed: int) -> None:
+    """Seed Python's, NumPy's global (other libraries may use it) and torch's generators."""
+    random.seed(seed)
+    np.random.seed(seed)  # noqa: NPY002
+    torch.manual_seed(seed)
+
+
 def rng_state() -> dict[str, Any]:
     # The legacy global NumPy state is saved too: libraries we call may draw from it.
     numpy_state = np.random.get_state()  # noqa: NPY002
@@ -258,13 +266,13 @@ def train(cfg: dict[str, Any]) -> dict[str, Any]:
     cfg = apply_algo_overrides(cfg)
     settings = settings_from_config(cfg)
     env_config = env_config_from_config(cfg)
-    run_dir = Path(cfg["run_dir"])
-    run_dir.mkdir(parents=True, exist_ok=True)
     algo_name, algo_agent_config = cfg["algo"]["name"], dict(cfg["algo"].get("agent") or {})
     num_envs, device = cfg["env"]["num_envs"], str(cfg["env"].get("device", "cpu"))
-    random.seed(settings.seed)
-    np.random.seed(settings.seed)  # noqa: NPY002 (global state other libraries may use)
-    torch.manual_seed(settings.seed)
+    # one rank of a data-parallel run (algos/distributed.py: what is global, what per rank), or one process
+    dp = init_data_parallel(cfg.get("distributed"), device)
+    device, run_dir = dp.device, Path(dp.broadcast_object(cfg["run_dir"]))  # rank 0's dir on every rank
+    run_dir.mkdir(parents=True, exist_ok=True)
+    seed_everything(settings.seed)
 
     # --- agent and environments
     agent = make_agent(
@@ -275,26 +283,28 @@ def train(cfg: dict[str, Any]) -> dict[str, Any]:
         num_tasks=NUM_TASKS,
         device=device,
     )
-    env = make_env(env_config, num_envs, device, settings.seed, agent)
-    eval_env = make_env(env_config, settings.eval_num_envs, device, settings.eval_seed, agent)
+    if dp.rank > 0:  # the same agent on every rank; what a rank samples is its own
+        seed_everything(dp.seed(settings.seed))
+    env = make_env(env_config, num_envs, device, dp.seed(settings.seed), agent)
+    eval_env = make_env(env_config, settings.eval_num_envs, device, dp.seed(settings.eval_seed), agent)
 
     # --- replay buffer
     replay_keys = tuple(agent.recurrent_keys) if settings.store_recurrent_state else ()
-    buffer = make_replay_buffer(
-        settings.replay_capacity,
+    buffer = make_replay_buffer(  # this rank's shard and its part of each batch
+        dp.split("replay.capacity", settings.replay_capacity, exact=False),
         num_envs,
         agent.sequence_length,
-        settings.batch_size,
+        dp.split("algo.batch_size", settings.batch_size),
         storage=settings.replay_storage,
         scratch_dir=run_dir / "replay_memmap",
         device="cpu",
     )
     checkpoints = CheckpointManager(run_dir / "checkpoints")
     counters = Counters(next_eval_step=settings.eval_every_steps)
-    random_policy = RandomPolicy(ACTION_DIM, seed=settings.seed + 1)
+    random_policy = RandomPolicy(ACTION_DIM, seed=dp.seed(settings.seed) + 1)
     resumed_from, seeded_transitions = None, 0
     if cfg.get("resume", False) and checkpoints.has_latest():
-        saved = checkpoints.load_latest(buffer)
+        saved = dp.load_latest(checkpoints, buffer, num_envs, settings.seed)  # this rank's shard and state
         restore(saved, agent, env, random_policy, counters, algo_name, num_envs)
         mark_column_ends(buffer)
         resumed_from = counters.env_steps
@@ -305,16 +315,21 @@ def train(cfg: dict[str, Any]) -> dict[str, Any]:
                 file=sys.stderr,
             )
         for path in (cfg.get("replay", {}) or {}).get("seed_from", []) or []:
-            seeded_transitions += seed_buffer_from(buffer, path, num_envs, replay_keys)
+            seeded_transitions += seed_buffer_from(buffer, path, num_envs, replay_keys, (dp.rank, dp.world_size))
 
     logger_cfg = dict(cfg.get("logger", {}) or {})
-    logger = RunLogger(
-        run_dir,
-        settings.total_steps,
-        tensorboard=bool(logger_cfg.get("tensorboard", True)),
-        console=bool(logger_cfg.get("console", True)),
-        resume_step=resumed_from,
+    logger = (
+        RunLogger(
+            run_dir,
+            settings.total_steps,
+            tensorboard=bool(logger_cfg.get("tensorboard", True)),
+            console=bool(logger_cfg.get("console", True)),
+            resume_step=resumed_from,
+        )
+        if dp.is_main
+        else QuietLogger()
     )
+    dp.wrap(agent)  # DDP all-reduces the update's gradients (nothing for one process)
     if seeded_transitions:
         logger.log({"run/seeded_transitions": seeded_transitions}, counters.env_steps)
     if resumed_from is not None:
@@ -347,14 +362,16 @@ def train(cfg: dict[str, Any]) -> dict[str, Any]:
         for batch in collector:
             # collect -> store
             # (the flag set here applies to the next batch, which starts at the updated counter)
-            explore.heatup = counters.env_steps + batch.numel() < settings.heatup_steps
+            new_steps = batch.numel() * dp.world_size  # every rank collects as many
+            explore.heatup = counters.env_steps + new_steps < settings.heatup_steps
             buffer.extend(transitions_for_replay(batch, replay_keys))
-            counters.env_steps += batch.numel()
-            counters.episodes += int(batch["next", "done"].sum())
-            train_scalars = episode_scalars(batch)
+            counters.env_steps += new_steps
+            ended = dp.finished_episodes(batch)  # over all ranks
+            counters.episodes += int(ended["next", "done"].sum())
+            train_scalars = episode_scalars(ended)
 
             # update: `updates_per_step` per exploration step made after the heat-up
-            learning_steps = counters.env_steps - max(counters.env_steps - batch.numel(), settings.heatup_steps)
+            learning_steps = counters.env_steps - max(counters.env_steps - new_steps, settings.heatup_steps)
             if learning_steps > 0:
                 counters.pending_updates += learning_steps * settings.updates_per_step
                 while counters.pending_updates >= 1.0:
@@ -364,14 +381,14 @@ def train(cfg: dict[str, Any]) -> dict[str, Any]:
 
             # evaluate (deterministic, fixed episodes) and keep the best
             if counters.env_steps >= counters.next_eval_step or counters.env_steps >= settings.total_steps:
-                last_eval = evaluate(eval_env, eval_policy, settings.eval_episodes, settings.eval_seed)
+                last_eval = dp.evaluate(eval_env, eval_policy, settings.eval_episodes, settings.eval_seed)
                 logger.log(flatten_metrics(last_eval), counters.env_steps)
                 counters.next_eval_step = counters.env_steps + settings.eval_every_steps
                 overall = last_eval["all"]
                 key = (overall["success_rate"], overall["path_ratio"])
                 if key > (counters.best_eval_success_rate, counters.best_eval_path_ratio):
                     counters.best_eval_success_rate, counters.best_eval_path_ratio = key
-                    checkpoints.save_best({**payload(), "eval": last_eval})
+                    dp.save_best(checkpoints, {**payload(), "eval": last_eval})  # written by rank 0
 
             # log
             if train_scalars or counters.env_steps >= counters.next_log_step:
@@ -402,12 +419,13 @@ def train(cfg: dict[str, Any]) -> dict[str, Any]:
             finished = counters.env_steps >= settings.total_steps
             if counters.env_steps >= counters.next_checkpoint_step or finished:
                 counters.next_checkpoint_step = counters.env_steps + settings.checkpoint_every_steps
-                checkpoints.save_latest(payload(), buffer, counters.env_steps)
+                dp.save_latest(checkpoints, payload(), buffer, counters.env_steps)  # written by rank 0
             if finished:
                 break
     finally:
         collector.shutdown()
         logger.close()
+        dp.close()
     return {
         "counters": asdict(counters),
         "eval": last_eval,
@@ -443,15 +461,20 @@ def restore(
     env.base_env.episode_count[:] = payload["env_episode_count"]
 
 
-def seed_buffer_from(buffer, path: str | Path, num_envs: int, extra_keys: tuple = ()) -> int:
+def seed_buffer_from(
+    buffer, path: str | Path, num_envs: int, extra_keys: tuple = (), part: tuple[int, int] = (0, 1)
+) -> int:
     """Add a trajectory dataset (scripts/collect.py) to the replay buffer before training.
 
     Only the replay keys (`TRANSITION_KEYS` + `extra_keys`) are taken, so the stored layout matches
-    what collection adds afterwards.
+    what collection adds afterwards. `part` = (rank, world size): a data-parallel rank takes its
+    contiguous part of the dataset only.
     """
     data, _ = load_trajectory_dataset(
         path, expected_obs_dim=OBS_DIM, expected_action_dim=ACTION_DIM, expected_num_tasks=NUM_TASKS
     )
+    rank, world_size = part
+    data = data[len(data) * rank // world_size : len(data) * (rank + 1) // world_size]
     keys = [k for k in TRANSITION_KEYS if k != SEGMENT_END_KEY] + list(extra_keys)
     missing = [str(k) for k in keys if k not in data.keys(True, True)]
     if missing:

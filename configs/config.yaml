@@ -7,6 +7,7 @@ defaults:
   - algo: sac
   - env: default
   - logger: default
+  - distributed: default   # data-parallel launch (configs/distributed/)
   - experiment: null
 
 # "all" trains one multi-task agent on the five tasks; A1, A2L, A2R, A3L or A3R a single-task agent.

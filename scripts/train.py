@@ -4,6 +4,9 @@ Thin Hydra entry point; the loop is `algos.training.train`. Writes checkpoints/,
 tensorboard/ under the Hydra run dir (`hydra.run.dir=...`). With `-m` it runs a sweep (one job per
 combination, under `hydra.sweep.dir`; README "Sweeps"); the returned best evaluation success rate
 is the objective of the Optuna sweeper (configs/hydra/sweeper/).
+
+Data-parallel (README "Data-parallel training"): `torchrun --nproc_per_node=N scripts/train.py ...`,
+or `python scripts/train.py distributed.nproc_per_node=N ...`, which starts the N ranks itself.
 """
 
 import sys
@@ -15,13 +18,15 @@ from omegaconf import DictConfig, OmegaConf
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from algos.distributed import launch  # noqa: E402
 from algos.training import apply_algo_overrides, train  # noqa: E402
 
 
 @hydra.main(config_path="../configs", config_name="config", version_base="1.3")
 def main(cfg: DictConfig) -> float:
     explicit = HydraConfig.get().overrides.task  # the experiment's per-algorithm settings do not undo these
-    result = train(apply_algo_overrides(OmegaConf.to_container(cfg, resolve=True), explicit))
+    # one process, or distributed.nproc_per_node local ranks; under torchrun/Slurm this process is one rank
+    result = launch(train, apply_algo_overrides(OmegaConf.to_container(cfg, resolve=True), explicit))
     counters = result["counters"]
     print(
         f"\ndone: {counters['env_steps']} exploration steps, {counters['updates']} updates, "

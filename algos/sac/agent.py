@@ -144,6 +144,11 @@ class SACAgent(Agent):
         out["grad_norm"] = float(grad_norm)
         return out
 
+    def distribute(self, wrap) -> None:
+        # In __dict__, not a submodule: the wrapper would repeat the loss's parameters in state_dict.
+        wrapped = wrap(self.loss)
+        self.__dict__["_loss_fn"] = torch.compile(wrapped) if self.config.compile else wrapped
+
     def optimizer_state(self) -> dict:
         return {"optimizer": self.optimizer.state_dict(), "num_updates": self.num_updates}
 

@@ -47,6 +47,7 @@ class TdMpc2Agent(Agent):
         self.cfg = cfg
         self.model = WorldModel(cfg, obs_dim, action_dim, num_tasks)
         self.loss_module = TdMpc2Loss(self.model, cfg, None if discounts is None else torch.tensor(discounts))
+        self.__dict__["_loss_fn"] = self.loss_module  # what update calls; distribute() wraps it
         self.planner = MPPIPlanner(
             self.model,
             action_dim,
@@ -123,7 +124,7 @@ class TdMpc2Agent(Agent):
         """One model + policy step on a [B, burn_in + horizon] batch, then the target-Q soft update."""
         cfg = self.cfg
         self.model.train()
-        losses = self.loss_module(batch.to(self.device))
+        losses = self._loss_fn(batch.to(self.device))
         model_loss = sum(losses[key] for key in MODEL_LOSS_KEYS)
         self.model_optimizer.zero_grad(set_to_none=True)
         self.pi_optimizer.zero_grad(set_to_none=True)
@@ -142,6 +143,10 @@ class TdMpc2Agent(Agent):
             pi_grad_norm=float(pi_grad_norm),
         )
         return out
+
+    def distribute(self, wrap) -> None:
+        # In __dict__, not a submodule: the wrapper would repeat the loss's parameters in state_dict.
+        self.__dict__["_loss_fn"] = wrap(self.loss_module)
 
     def optimizer_state(self) -> dict:
         return {
