@@ -21,7 +21,7 @@ demo: $(STAMP)
 	$(PY) scripts/describe_patients.py
 	$(PY) scripts/show_patients.py --out $(DEMO_DIR)/patients.png
 	$(PY) scripts/play.py --task A1 --patient P01 --controller scripted --steps 120 --out $(DEMO_DIR)/play
-	$(PY) scripts/train.py algo=sac experiment=smoke hydra.run.dir=$(DEMO_DIR)/train_sac
+	$(PY) scripts/pipeline.py experiment=pipeline_smoke hydra.run.dir=$(DEMO_DIR)/pipeline
 	@echo "demo artefacts in $(DEMO_DIR)/"
 
 test: $(STAMP)

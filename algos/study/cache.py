@@ -5,7 +5,8 @@ marker names the stage, a fingerprint of everything that determined its outputs 
 config, and its inputs' fingerprints), when it finished and how long it took. A directory without
 a marker holds an unfinished stage (a crash or kill): the stage runs again, resuming where it can.
 A marker whose fingerprint differs from the current settings is refused with the keys that
-changed, rather than silently reused or overwritten.
+changed, rather than silently reused or overwritten; keys that only the current settings have
+(options added to the code since the stage ran) do not count as a change.
 """
 
 from __future__ import annotations
@@ -47,16 +48,18 @@ def _flat(value: Any, prefix: str = "") -> dict[str, Any]:
 def completed(directory: str | Path, fingerprint: Any) -> dict[str, Any] | None:
     """The marker of a finished stage in `directory` with this fingerprint; None if unfinished.
 
-    Raises StageChangedError, naming the changed keys, if the stage finished with other settings.
+    Raises StageChangedError, naming the changed keys, if the stage finished with other settings
+    (keys new in `fingerprint` are accepted: options added since, at their defaults).
     """
     marker = Path(directory) / MARKER
     if not marker.is_file():
         return None
     data = json.loads(marker.read_text())
-    wanted = canonical(fingerprint)
-    if data.get("fingerprint") != wanted:
-        old, new = _flat(data.get("fingerprint")), _flat(wanted)
-        changed = sorted(key for key in old.keys() | new.keys() if old.get(key) != new.get(key))
+    old, new = _flat(data.get("fingerprint")), _flat(canonical(fingerprint))
+    # Keys the finished stage did not have are options added to the code since, whose defaults
+    # keep the old behaviour; a changed or removed key means other outputs.
+    changed = sorted(key for key in old if key not in new or old[key] != new[key])
+    if changed:
         raise StageChangedError(
             f"stage {data.get('stage')!r} in {directory} was finished with other settings (changed: "
             f"{', '.join(changed[:8])}{' ...' if len(changed) > 8 else ''}); delete {directory} to redo "

@@ -36,6 +36,7 @@ algo_overrides:  # only the chosen algorithm's entry is merged into `algo`
       iterations: 2
       episode_length: 10
 training:
+  total_steps: 80
   steps_per_collect: 10
   eval_every_steps: 40
   eval_episodes: 2

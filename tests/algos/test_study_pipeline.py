@@ -19,6 +19,7 @@ from algos.replay import DATASET_META
 from algos.study.cache import MARKER, StageChangedError, completed, mark_done
 from algos.study.pipeline import PipelineSettings, run_pipeline, training_patients
 from algos.study.report import REPORT_FILES
+from algos.training import compose_config, env_config_from_config, settings_from_config
 from envs.tasks import TASK_NAMES
 
 REPO = Path(__file__).resolve().parents[2]
@@ -142,6 +143,10 @@ def test_changed_settings_are_refused_by_name(tmp_path):
     with pytest.raises(StageChangedError, match=r"changed: config\.training\.total_steps\); delete"):
         completed(tmp_path, {"config": {"training": {"total_steps": 90}}})
     assert completed(tmp_path / "elsewhere", {"a": 1}) is None, "a directory without a marker is unfinished"
+    newer = {"config": {"training": {"total_steps": 80, "time_limit_s": None}}}
+    assert completed(tmp_path, newer) is not None, "an option added since the stage ran should not redo it"
+    with pytest.raises(StageChangedError, match=r"changed: config\.training\.total_steps\)"):
+        completed(tmp_path, {"config": {"training": {}}})
 
 
 def test_pipeline_settings_are_validated_and_patients_can_be_held_out():
@@ -159,3 +164,23 @@ def test_pipeline_settings_are_validated_and_patients_can_be_held_out():
         PipelineSettings.from_dict({"held_out_patients": ["P11"]})
     with pytest.raises(ValueError, match=r"remove \['algo=tdmpc2'\]"):
         run_pipeline(Path("unused"), ["algo=tdmpc2"])
+
+
+@pytest.mark.parametrize("experiment", ["pipeline_smoke", "gpu_short", "paper"])
+def test_every_pipeline_profile_composes_valid_stage_configs(tmp_path, experiment):
+    base = [f"experiment={experiment}", f"run_dir={tmp_path}"]
+    settings = PipelineSettings.from_dict(compose_config(base)["pipeline"])
+    stages = [(settings.single_task.algo, "A1", settings.single_task)]
+    stages += [(algo, "all", settings.multi_task) for algo in settings.multi_task.algos]
+    for algo, task, stage in stages:
+        extra = stage.overrides if task != "all" else stage.overrides.get(algo, ())
+        cfg = compose_config([*base, f"algo={algo}", f"task={task}", *extra])
+        cfg["training"]["total_steps"] = stage.total_steps
+        if stage.time_limit_s is not None:
+            cfg["training"]["time_limit_s"] = stage.time_limit_s
+        train_settings = settings_from_config(cfg)
+        env_config_from_config(cfg)
+        assert train_settings.total_steps == stage.total_steps, (experiment, algo, train_settings)
+    if experiment == "paper":
+        assert settings.multi_task.total_steps == 10**7 and settings.evaluate.episodes == 250, settings
+        assert train_settings.eval_every_steps == 250_000 and train_settings.replay_capacity == 10**7, train_settings

@@ -1,0 +1,50 @@
+# @package _global_
+# The paper's protocol, sized (a guess, to be tuned on the device) to finish in one 10-minute
+# command on one H100: all ten patients, 512 environments on the GPU, a wall-clock limit per
+# training stage (training.time_limit_s), short evaluations. A short run, not the paper's budget:
+# expect low success rates. Every stage budget is a key, e.g. pipeline.multi_task.time_limit_s=60.
+#   python scripts/pipeline.py experiment=gpu_short hydra.run.dir=outputs/pipeline_gpu_short
+env:
+  num_envs: 512
+  device: cuda
+  patients: all
+  options:
+    max_steps: 200
+algo_overrides:  # the loop's schedule per algorithm
+  sac:
+    heatup_steps: 10000
+    updates_per_step: 0.02
+    batch_size: 64
+  tdmpc2:
+    heatup_steps: 5000
+    updates_per_step: 0.01
+    batch_size: 256
+    agent:
+      model_size: 1M
+      num_samples: 256
+      num_elites: 32
+      num_pi_trajs: 12
+      iterations: 4
+training:
+  total_steps: 300000
+  steps_per_collect: 20
+  eval_every_steps: 50000
+  eval_episodes: 100
+  eval_num_envs: 100
+  checkpoint_every_steps: 50000
+  log_every_steps: 10240
+replay:
+  capacity: 1000000
+logger:
+  tensorboard: false
+  console: true
+hydra:
+  run:
+    dir: outputs/pipeline_gpu_short
+pipeline:
+  tasks: [A1, A2L, A2R, A3L, A3R]
+  held_out_patients: []
+  single_task: {algo: sac, total_steps: 150000, time_limit_s: 30, overrides: []}
+  collect: {episodes: 50, num_envs: 50, seed: 2024, checkpoint: best}
+  multi_task: {algos: [sac, tdmpc2], total_steps: 300000, time_limit_s: 75, store_recurrent_state: false}
+  evaluate: {episodes: 100, num_envs: 100, seed: 1000003, checkpoint: best, random_baseline: true}
