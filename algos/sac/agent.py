@@ -4,6 +4,11 @@ The paper's SAC baseline (Robertshaw et al. 2025, "Controller architecture"): an
 MLP heads, a tanh-Gaussian policy sampled during training and its mean used for evaluation, twin Q
 critics with soft-updated targets (tau), and a learned entropy coefficient (Haarnoja et al. 2018).
 See `algos/sac/loss.py` for how the shared LSTM is trained and how burn-in works.
+
+With `compile: true` the loss runs as one compiled graph, forward and backward (`algos/compiling.py`;
+"reduce-overhead" replays it as CUDA graphs), as TorchRL's and LeanRL's SAC compile their update;
+the optimiser step stays eager (foreach Adam). The module's state, hence the checkpoint layout,
+is the same either way.
 """
 
 from __future__ import annotations
@@ -19,6 +24,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.objectives import SoftUpdate
 
 from algos.agent import Agent
+from algos.compiling import CompileOptions
 from algos.sac.loss import RecurrentSACLoss
 from algos.sac.networks import RECURRENT_KEYS, NetworkSizes, RecurrentEmbedder, make_actor, make_critic
 
@@ -38,6 +44,8 @@ class SACConfig:
     horizon: int = 20
     max_grad_norm: float | None = None
     compile: bool = False
+    compile_mode: str = "default"
+    compile_backend: str = "inductor"
 
     def __post_init__(self) -> None:
         checks = [
@@ -50,11 +58,15 @@ class SACConfig:
             ("burn_in", isinstance(self.burn_in, int) and self.burn_in >= 0, "an int >= 0"),
             ("horizon", isinstance(self.horizon, int) and self.horizon >= 1, "an int >= 1"),
             ("max_grad_norm", self.max_grad_norm is None or self.max_grad_norm > 0, "null or > 0"),
-            ("compile", isinstance(self.compile, bool), "true or false"),
         ]
         for name, ok, valid in checks:
             if not ok:
                 raise ValueError(f"sac option {name} = {getattr(self, name)!r} is invalid; must be {valid}")
+        _ = self.compile_options  # validates compile, compile_mode and compile_backend
+
+    @property
+    def compile_options(self) -> CompileOptions:
+        return CompileOptions(self.compile, self.compile_mode, self.compile_backend)
 
     @classmethod
     def from_dict(cls, values: dict[str, Any]) -> SACConfig:
@@ -113,8 +125,11 @@ class SACAgent(Agent):
         )
         self.num_updates = 0
         _ = sac.target_entropy  # SACLoss registers this buffer on first use: make state_dict keys stable
-        # Not a submodule attribute (it would duplicate the loss's parameters in state_dict).
-        self.__dict__["_loss_fn"] = torch.compile(self.loss) if config.compile else self.loss
+        self._params = [p for group in self.optimizer.param_groups for p in group["params"]]
+        # A compiled function, not a module: it adds nothing to state_dict. The optimiser step stays
+        # eager (foreach Adam: a few fused kernels, no host sync; PyTorch graph-breaks inside step()).
+        self.embedder.unrolled = config.compile
+        self._loss_fn = config.compile_options.wrap(self.loss.forward)
 
     @property
     def sequence_length(self) -> int:
@@ -128,26 +143,25 @@ class SACAgent(Agent):
         mode = ExplorationType.RANDOM if explore else ExplorationType.DETERMINISTIC
         return _ModePolicy(self._policy, mode)
 
-    def update(self, batch: TensorDictBase) -> dict[str, float]:
+    def update(self, batch: TensorDictBase) -> dict[str, torch.Tensor]:
+        """One gradient step; returns the loss terms as 0-d tensors on the agent's device (no host sync)."""
         losses = self._loss_fn(batch.to(self.device))
         total = losses["loss_qvalue"] + losses["loss_actor"] + losses["loss_alpha"]
         self.optimizer.zero_grad(set_to_none=True)
         total.backward()
-        grad_norm = torch.tensor(0.0)
+        grad_norm = torch.zeros((), device=total.device)
         if self.config.max_grad_norm is not None:
-            params = [p for group in self.optimizer.param_groups for p in group["params"]]
-            grad_norm = torch.nn.utils.clip_grad_norm_(params, self.config.max_grad_norm)
+            grad_norm = torch.nn.utils.clip_grad_norm_(self._params, self.config.max_grad_norm)
         self.optimizer.step()
         self.target_updater.step()
         self.num_updates += 1
-        out = {key: float(value.detach()) for key, value in losses.items()}
-        out["grad_norm"] = float(grad_norm)
+        out = {key: value.detach() for key, value in losses.items()}
+        out["grad_norm"] = grad_norm.detach()
         return out
 
     def distribute(self, wrap) -> None:
         # In __dict__, not a submodule: the wrapper would repeat the loss's parameters in state_dict.
-        wrapped = wrap(self.loss)
-        self.__dict__["_loss_fn"] = torch.compile(wrapped) if self.config.compile else wrapped
+        self.__dict__["_loss_fn"] = self.config.compile_options.wrap(wrap(self.loss))
 
     def optimizer_state(self) -> dict:
         return {"optimizer": self.optimizer.state_dict(), "num_updates": self.num_updates}

@@ -20,6 +20,10 @@ last transition's next observation), so the next-state embedding of every transi
 including terminal and truncated ones. The first `burn_in` steps start from the state stored at
 collection time and only refresh it (no gradient, no loss), unless the row starts at an episode's
 first step, where the zero state is exact and every step is trained.
+
+Which transitions are trained is a mask ("learn_mask") over the whole [B, T] batch, applied by
+`SACLoss`'s masked reduction, rather than a boolean selection: the shapes stay fixed and nothing
+waits on the GPU, so the update can run under `torch.compile` or as a CUDA graph.
 """
 
 from __future__ import annotations
@@ -32,6 +36,7 @@ from torchrl.objectives import LossModule, SACLoss, ValueEstimators
 from algos.sac.networks import RECURRENT_KEYS, RecurrentEmbedder
 
 MASK_KEY = ("collector", "mask")
+LEARN_KEY = "learn_mask"  # [B, T] bool: transitions that enter the losses
 
 
 class RecurrentSACLoss(LossModule):
@@ -61,14 +66,17 @@ class RecurrentSACLoss(LossModule):
             delay_qvalue=True,
         )
         self.sac.make_value_estimator(ValueEstimators.TD0, gamma=gamma)
+        self.sac.loss_mask_key = LEARN_KEY
 
     def transitions(self, batch: TensorDictBase) -> TensorDictBase:
-        """Flat [N] transitions with "embedding" (with gradient) and ("next", "embedding") (detached)."""
+        """[B, T] transitions with "embedding" (with gradient), ("next", "embedding") (detached) and
+        `LEARN_KEY`, the mask of the transitions the losses are computed on."""
         rows, steps = batch.shape
         obs, next_obs = batch["observation"], batch["next", "observation"]
         valid = batch.get(MASK_KEY, None)
         if valid is None:
             valid = torch.ones(rows, steps, dtype=torch.bool, device=obs.device)
+        valid = valid.reshape(rows, steps)
         # T + 1 observations: where a row is padded, its next real observation follows its last one.
         following = torch.where(valid[:, 1:, None], obs[:, 1:], next_obs[:, :-1])
         sequence = torch.cat([obs[:, :1], following, next_obs[:, -1:]], dim=1)
@@ -80,10 +88,11 @@ class RecurrentSACLoss(LossModule):
         position = torch.arange(steps, device=obs.device)
         learn = valid & ((position >= self.burn_in)[None, :] | starts_episode[:, None])
         nxt = batch["next"]
-        flat = TensorDict(
+        return TensorDict(
             {
                 "embedding": embedding[:, :-1],
                 "action": batch["action"],
+                LEARN_KEY: learn,
                 "next": {
                     "embedding": embedding[:, 1:].detach(),
                     "reward": nxt["reward"],
@@ -93,35 +102,41 @@ class RecurrentSACLoss(LossModule):
             },
             batch_size=[rows, steps],
         )
-        return flat[learn]
 
     def _initial_state(self, batch: TensorDictBase, starts_episode: torch.Tensor):
-        lstm = self.embedder.lstm
+        embedder = self.embedder
         rows = batch.shape[0]
         if all(key in batch.keys() for key in RECURRENT_KEYS):
             h, c = (batch[key][:, 0].transpose(0, 1).contiguous() for key in RECURRENT_KEYS)
             keep = (~starts_episode).view(1, rows, 1)
             return h * keep, c * keep
-        zeros = torch.zeros(lstm.num_layers, rows, lstm.hidden_size, device=batch["observation"].device)
+        zeros = torch.zeros(embedder.num_layers, rows, embedder.hidden_size, device=batch["observation"].device)
         return zeros, zeros.clone()
 
     def forward(self, batch: TensorDictBase) -> TensorDictBase:
-        flat = self.transitions(batch)
-        if flat.numel() == 0:
-            raise ValueError("the batch holds no trainable transition (all padded or burn-in); use a shorter burn_in")
-        loss_qvalue, _ = self.sac.qvalue_v2_loss(flat)
-        actor_input = flat.clone(False)
-        actor_input.set("embedding", flat["embedding"].detach())
+        steps = batch.shape[1]
+        if not self.burn_in < steps:
+            raise ValueError(
+                f"sub-trajectories of {steps} steps leave nothing to train after burn_in = {self.burn_in}; "
+                "use a shorter burn_in or longer sequences"
+            )
+        data = self.transitions(batch)
+        learn = data[LEARN_KEY]
+        count = learn.sum()
+        loss_qvalue, _ = self.sac.qvalue_v2_loss(data)
+        actor_input = data.clone(False)
+        actor_input.set("embedding", data["embedding"].detach())
         loss_actor, actor_meta = self.sac.actor_loss(actor_input)
-        loss_alpha = self.sac.alpha_loss(actor_meta["log_prob"]).mean()
+        log_prob = actor_meta["log_prob"]
+        mean = lambda x: torch.where(learn, x, torch.zeros_like(x)).sum() / count.clamp_min(1)  # noqa: E731
         return TensorDict(
             {
                 "loss_qvalue": loss_qvalue,
                 "loss_actor": loss_actor,
-                "loss_alpha": loss_alpha,
+                "loss_alpha": mean(self.sac.alpha_loss(log_prob)),
                 "alpha": self.sac._alpha,
-                "entropy": -actor_meta["log_prob"].mean(),
-                "transitions": torch.tensor(float(flat.numel())),
+                "entropy": -mean(log_prob),
+                "transitions": count.to(log_prob.dtype),
             },
             batch_size=[],
         )

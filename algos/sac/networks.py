@@ -81,6 +81,8 @@ class RecurrentEmbedder(nn.Module):
 
     `step_module` runs one environment step (collection; reads/writes the recurrent state keys and
     honours "is_init"); `sequence` runs a [B, T] batch of sub-trajectories (training, with burn-in).
+    With `unrolled` set, `sequence` runs the LSTM's equations step by step with the same weights
+    (`torch.lstm_cell`), which `torch.compile` can trace and `nn.LSTM` it cannot.
     """
 
     def __init__(self, obs_dim: int, num_tasks: int, sizes: NetworkSizes) -> None:
@@ -100,6 +102,15 @@ class RecurrentEmbedder(nn.Module):
             self.lstm_module,
             TensorDictModule(_concat, in_keys=["lstm_output", "task_feature"], out_keys=["embedding"]),
         )
+        self.unrolled = False
+        lstm = self.lstm
+        self.num_layers, self.hidden_size = lstm.num_layers, lstm.hidden_size
+        # The LSTM's own Parameter objects (not registered twice): traced code reaches them without
+        # touching the nn.LSTM, which torch.compile refuses to trace.
+        self._cell_weights = [
+            tuple(getattr(lstm, f"{name}_l{layer}") for name in ("weight_ih", "weight_hh", "bias_ih", "bias_hh"))
+            for layer in range(lstm.num_layers)
+        ]
 
     @property
     def lstm(self) -> nn.LSTM:
@@ -123,15 +134,31 @@ class RecurrentEmbedder(nn.Module):
         inputs = torch.cat([observation, self.task_encoder(task_index)], dim=-1)
         task_feature = inputs[..., observation.shape[-1] :]
         if burn_in > 0:
-            warm, (h, c) = self.lstm(inputs[:, :burn_in], hidden)
+            warm, (h, c) = self._run_lstm(inputs[:, :burn_in], hidden)
             keep = grad_through_burn_in.view(1, -1, 1)
             h, c = torch.where(keep, h, h.detach()), torch.where(keep, c, c.detach())
-            rest, _ = self.lstm(inputs[:, burn_in:], (h, c))
+            rest, _ = self._run_lstm(inputs[:, burn_in:], (h, c))
             warm = torch.where(grad_through_burn_in.view(-1, 1, 1), warm, warm.detach())
             outputs = torch.cat([warm, rest], dim=1)
         else:
-            outputs, _ = self.lstm(inputs, hidden)
+            outputs, _ = self._run_lstm(inputs, hidden)
         return torch.cat([outputs, task_feature], dim=-1)
+
+    def _run_lstm(self, inputs: torch.Tensor, hidden: tuple[torch.Tensor, torch.Tensor]):
+        """`self.lstm(inputs, hidden)` (batch first), or with `unrolled` the same computation cell by cell."""
+        if not self.unrolled:
+            return self.lstm(inputs, hidden)
+        final_h, final_c = [], []
+        for layer, weights in enumerate(self._cell_weights):
+            h, c = hidden[0][layer], hidden[1][layer]
+            steps = []
+            for t in range(inputs.shape[1]):
+                h, c = torch.lstm_cell(inputs[:, t], (h, c), *weights)
+                steps.append(h)
+            inputs = torch.stack(steps, dim=1)
+            final_h.append(h)
+            final_c.append(c)
+        return inputs, (torch.stack(final_h), torch.stack(final_c))
 
 
 def make_actor(embedding_dim: int, action_dim: int, sizes: NetworkSizes) -> ProbabilisticActor:

@@ -8,6 +8,12 @@ model (encoder at `enc_lr_scale` x lr) and one for the policy prior (eps 1e-5), 
 Recurrent state carried by the collector, per environment (zeroed by the primer on reset, and
 ignored where "is_init" is set): the LSTM hidden and cell state, and the planner's mean over the
 horizon for the warm start.
+
+With `compile: true` (`algos/compiling.py`) the loss (forward and backward) and the whole acting
+step (LSTM step, encoder, batched MPPI or the policy prior) each run as one compiled graph, as the
+official code compiles its update and planner; "reduce-overhead" replays them as CUDA graphs. The
+optimisers stay eager (foreach Adam). Nothing in the update waits on the GPU: it returns its
+scalars as device tensors, fetched by the training loop when it logs.
 """
 
 from __future__ import annotations
@@ -47,7 +53,9 @@ class TdMpc2Agent(Agent):
         self.cfg = cfg
         self.model = WorldModel(cfg, obs_dim, action_dim, num_tasks)
         self.loss_module = TdMpc2Loss(self.model, cfg, None if discounts is None else torch.tensor(discounts))
-        self.__dict__["_loss_fn"] = self.loss_module  # what update calls; distribute() wraps it
+        # What update and act call (compiled or not); in __dict__, not submodules: nothing added to state_dict.
+        self.__dict__["_loss_fn"] = cfg.compile_options.wrap(self.loss_module.forward)  # distribute() wraps it
+        self.__dict__["_act_fn"] = cfg.compile_options.wrap(self._act)
         self.planner = MPPIPlanner(
             self.model,
             action_dim,
@@ -59,7 +67,6 @@ class TdMpc2Agent(Agent):
             min_std=cfg.min_std,
             max_std=cfg.max_std,
             temperature=cfg.temperature,
-            compile=cfg.compile,
         )
         self.to(device)
         self.model_optimizer = torch.optim.Adam(
@@ -70,6 +77,7 @@ class TdMpc2Agent(Agent):
             lr=cfg.lr,
         )
         self.pi_optimizer = torch.optim.Adam(self.model.policy_head.parameters(), lr=cfg.lr, eps=cfg.pi_eps)
+        self._model_params = [p for group in self.model_optimizer.param_groups for p in group["params"]]
         self.update_count = 0
 
     # ----------------------------------------------------------------------------- interface
@@ -106,22 +114,32 @@ class TdMpc2Agent(Agent):
         was_training = model.training
         model.eval()  # no dropout while acting
         try:
-            state = model.embed_step(observation, state, is_init)
-            task_vec = model.task_vector(task_index)
-            z = model.encode(state[0], task_vec)
-            mask = model.action_mask(task_index)
-            if self.cfg.mpc:
-                discount = self.loss_module.discounts[task_index].unsqueeze(-1)
-                action, plan_mean = self.planner(z, task_vec, mask, discount, plan_mean, is_init, explore)
-            else:
-                sample, mean_action = model.pi(z, task_vec, mask)[:2]
-                action = sample if explore else mean_action
+            action, hidden, cell, plan_mean = self._act_fn(
+                observation, task_index, is_init, state[0], state[1], plan_mean, bool(explore)
+            )
         finally:
             model.train(was_training)
-        return action, state, plan_mean
+        return action, (hidden, cell), plan_mean
 
-    def update(self, batch: TensorDictBase) -> dict[str, float]:
-        """One model + policy step on a [B, burn_in + horizon] batch, then the target-Q soft update."""
+    def _act(self, observation, task_index, is_init, hidden, cell, plan_mean, explore: bool):
+        model = self.model
+        hidden, cell = model.embed_step(observation, (hidden, cell), is_init)
+        task_vec = model.task_vector(task_index)
+        z = model.encode(hidden, task_vec)
+        mask = model.action_mask(task_index)
+        if self.cfg.mpc:
+            discount = self.loss_module.discounts[task_index].unsqueeze(-1)
+            action, plan_mean = self.planner(z, task_vec, mask, discount, plan_mean, is_init, explore)
+        else:
+            sample, mean_action = model.pi(z, task_vec, mask)[:2]
+            action = sample if explore else mean_action
+        return action, hidden, cell, plan_mean
+
+    def update(self, batch: TensorDictBase) -> dict[str, torch.Tensor]:
+        """One model + policy step on a [B, burn_in + horizon] batch, then the target-Q soft update.
+
+        Returns the loss terms and gradient norms as 0-d tensors on the agent's device (no host sync).
+        """
         cfg = self.cfg
         self.model.train()
         losses = self._loss_fn(batch.to(self.device))
@@ -129,24 +147,19 @@ class TdMpc2Agent(Agent):
         self.model_optimizer.zero_grad(set_to_none=True)
         self.pi_optimizer.zero_grad(set_to_none=True)
         (model_loss + losses["loss_pi"]).backward()  # disjoint gradients: see algos/tdmpc2/loss.py
-        model_params = [p for group in self.model_optimizer.param_groups for p in group["params"]]
-        grad_norm = nn.utils.clip_grad_norm_(model_params, cfg.grad_clip_norm)
+        grad_norm = nn.utils.clip_grad_norm_(self._model_params, cfg.grad_clip_norm)
         pi_grad_norm = nn.utils.clip_grad_norm_(self.model.policy_head.parameters(), cfg.grad_clip_norm)
         self.model_optimizer.step()
         self.pi_optimizer.step()
         self.model.soft_update_target_q(cfg.tau)
         self.update_count += 1
-        out = {key: float(value.detach()) for key, value in losses.items()}
-        out.update(
-            loss_model=float(model_loss.detach()),
-            grad_norm=float(grad_norm),
-            pi_grad_norm=float(pi_grad_norm),
-        )
+        out = {key: value.detach() for key, value in losses.items()}
+        out.update(loss_model=model_loss.detach(), grad_norm=grad_norm.detach(), pi_grad_norm=pi_grad_norm.detach())
         return out
 
     def distribute(self, wrap) -> None:
         # In __dict__, not a submodule: the wrapper would repeat the loss's parameters in state_dict.
-        self.__dict__["_loss_fn"] = wrap(self.loss_module)
+        self.__dict__["_loss_fn"] = self.cfg.compile_options.wrap(wrap(self.loss_module))
 
     def optimizer_state(self) -> dict:
         return {

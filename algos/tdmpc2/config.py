@@ -11,6 +11,8 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass, fields
 
+from algos.compiling import CompileOptions
+
 #: Official TD-MPC2 presets: encoder width, MLP width, latent size, encoder layers, Q-heads.
 MODEL_SIZES: dict[str, dict[str, int]] = {
     "1M": {"enc_dim": 256, "mlp_dim": 384, "latent_dim": 128, "enc_layers": 2, "num_q": 2},
@@ -73,7 +75,10 @@ class TdMpc2Config:
     min_std: float = 0.05
     max_std: float = 2.0
     temperature: float = 0.5
-    compile: bool = False  # torch.compile the planner (worth it on CUDA; slow to compile on CPU)
+    # --- speed (algos/compiling.py)
+    compile: bool = False  # compile the update's loss and the acting step (worth it on CUDA; slow to build on CPU)
+    compile_mode: str = "default"  # inductor mode; "reduce-overhead" adds CUDA graphs
+    compile_backend: str = "inductor"  # or "cudagraphs"; "aot_eager"/"eager" capture only (tests)
 
     def __post_init__(self) -> None:
         if self.model_size not in MODEL_SIZES:
@@ -138,6 +143,11 @@ class TdMpc2Config:
         for coef in ("consistency_coef", "reward_coef", "value_coef", "termination_coef", "entropy_coef"):
             if getattr(self, coef) < 0:
                 raise ValueError(f"tdmpc2.{coef} = {getattr(self, coef)!r} is invalid; must be >= 0")
+        _ = self.compile_options  # validates compile, compile_mode and compile_backend
+
+    @property
+    def compile_options(self) -> CompileOptions:
+        return CompileOptions(self.compile, self.compile_mode, self.compile_backend)
 
     @property
     def sequence_length(self) -> int:

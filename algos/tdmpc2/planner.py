@@ -9,7 +9,8 @@ elite drawn by its score (Gumbel-max), plus exploration noise of the first step'
 The mean is warm-started from the previous step's mean shifted by one (zero on an episode's first step).
 
 Everything is [E, N, ...] tensor algebra (one forward of each network per imagined step for all
-E x N samples; no Python loop over environments), so `torch.compile` can fuse it.
+E x N samples; no Python loop over environments, no host sync), so `torch.compile` captures it as
+one graph (the agent compiles its whole acting step, `algos/tdmpc2/agent.py`).
 
 The model only needs `next`, `predict_reward`, `predict_termination` (may return None), `pi` and
 `q_value` with `algos.tdmpc2.world_model.WorldModel`'s signatures, which lets tests plug in a
@@ -37,7 +38,6 @@ class MPPIPlanner(nn.Module):
         min_std: float = 0.05,
         max_std: float = 2.0,
         temperature: float = 0.5,
-        compile: bool = False,
     ) -> None:
         super().__init__()
         checks = [
@@ -56,7 +56,6 @@ class MPPIPlanner(nn.Module):
         self.action_dim, self.horizon, self.iterations = action_dim, horizon, iterations
         self.num_samples, self.num_elites, self.num_pi_trajs = num_samples, num_elites, num_pi_trajs
         self.min_std, self.max_std, self.temperature = min_std, max_std, temperature
-        self._plan_fn = torch.compile(self._plan, dynamic=False) if compile else self._plan
 
     @torch.no_grad()
     def forward(
@@ -75,9 +74,7 @@ class MPPIPlanner(nn.Module):
         step's means [E, H, A], episode-start flags [E] (no warm start there), and whether to explore.
         Returns (action [E, A], fitted mean [E, H, A] to carry to the next step).
         """
-        return self._plan_fn(
-            z, task_vec, action_mask, discount, prev_mean, is_init.reshape(-1).bool(), explore
-        )
+        return self._plan(z, task_vec, action_mask, discount, prev_mean, is_init.reshape(-1).bool(), explore)
 
     def _repeat(self, x: torch.Tensor | None, times: int) -> torch.Tensor | None:
         """[E, ...] -> [E * times, ...], each environment's row repeated `times` times in a block."""

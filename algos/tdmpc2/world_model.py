@@ -205,7 +205,9 @@ class WorldModel(nn.Module):
         cfg = self.cfg
         logits = self.q_logits(z, action, task_vec, source)
         pair = torch.randperm(cfg.num_q, device=logits.device)[:2]
-        values = two_hot_inv(logits[pair], cfg.vmin, cfg.vmax, cfg.num_bins)
+        # gather, not logits[pair]: inductor's randperm-index rewrite fails on that pattern (torch 2.13)
+        index = pair.reshape(2, *([1] * (logits.dim() - 1))).expand(2, *logits.shape[1:])
+        values = two_hot_inv(logits.gather(0, index), cfg.vmin, cfg.vmax, cfg.num_bins)
         if reduction == "min":
             return values.min(0).values
         if reduction == "avg":

@@ -19,4 +19,7 @@ agent:
   burn_in: 10              # steps that only refresh the stored LSTM state
   horizon: 20              # trained steps per sub-trajectory
   max_grad_norm: null
-  compile: false           # torch.compile the loss (off on CPU)
+  # speed (algos/compiling.py): compile the update's loss (forward + backward) as one graph
+  compile: false           # worth it on CUDA; inductor needs minutes to build on CPU
+  compile_mode: default    # default | reduce-overhead (CUDA graphs) | max-autotune | max-autotune-no-cudagraphs
+  compile_backend: inductor  # inductor | cudagraphs | aot_eager | eager (the last two: capture only, for tests)

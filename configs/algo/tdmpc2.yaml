@@ -1,10 +1,16 @@
 # TD-MPC2 (Hansen et al., ICLR 2024) with the paper's LSTM embedder: algos/tdmpc2/config.py::TdMpc2Config.
-# Size fields set to null take the model_size preset (MODEL_SIZES in the same file):
+# The first keys are the loop's schedule for this algorithm (algos/training.py); `agent` is passed to
+# algos.tdmpc2.agent.build_tdmpc2_agent. Replay capacity and pre-seeding are the global `replay.*` keys
+# (the paper: replay.capacity=10000000 replay.storage=memmap replay.seed_from=[...]).
+# Size fields set to null take the model_size preset (MODEL_SIZES in algos/tdmpc2/config.py):
 #   1M: enc 256 / mlp 384 / latent 128 / enc_layers 2 / num_q 2
 #   5M: enc 256 / mlp 512 / latent 512 / enc_layers 2 / num_q 5
 #   19M: enc 1024 / mlp 1024 / latent 768 / enc_layers 3 / num_q 5
 #   48M: enc 1792 / mlp 1792 / latent 768 / enc_layers 4 / num_q 5
 name: tdmpc2
+heatup_steps: 1000         # TD-MPC2 seed steps: max(1000, 5 * episode_length) random-action steps
+updates_per_step: 1.0      # TD-MPC2: one update per exploration step (update-to-data ratio 1)
+batch_size: 256            # sub-trajectories per update
 agent:
   # model
   model_size: 5M
@@ -54,12 +60,7 @@ agent:
   min_std: 0.05
   max_std: 2.0
   temperature: 0.5
-  compile: false          # torch.compile the planner (use on CUDA)
-# read by the training loop (algos/training.py), not by the agent
-training:
-  batch_size: 256
-  buffer_capacity: 10000000
-  buffer_storage: memmap
-  seed_from: []          # SAC-recorded trajectory datasets (algos/replay.py) to pre-fill replay
-  seed_steps: 1000       # TD-MPC2: max(1000, 5 * episode_length) random steps, then as many updates
-  utd_ratio: 1.0         # updates per environment step
+  # speed (algos/compiling.py): compile the update's loss and the acting step (planner) as graphs
+  compile: false          # worth it on CUDA; inductor needs minutes to build on CPU
+  compile_mode: default   # default | reduce-overhead (CUDA graphs) | max-autotune | max-autotune-no-cudagraphs
+  compile_backend: inductor  # inductor | cudagraphs | aot_eager | eager (the last two: capture only, for tests)

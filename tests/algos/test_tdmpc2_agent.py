@@ -68,7 +68,7 @@ def test_checkpoint_round_trip(tmp_path):
     torch.manual_seed(7)
     got = restored.update(batch)
     for key in ("loss_model", "loss_pi", "grad_norm"):
-        assert got[key] == pytest.approx(expected[key], rel=1e-6), (
+        assert float(got[key]) == pytest.approx(float(expected[key]), rel=1e-6), (
             f"{key}: restored {got[key]} vs {expected[key]}"
         )
 
@@ -83,6 +83,29 @@ def test_acts_in_the_environment_with_recurrent_state():
     assert (hidden[:, 0] == 0).all(), "the primer must start every episode from a zero LSTM state"
     assert (hidden[:, 1:].abs().sum(-1) > 0).all(), "the LSTM state must be carried between steps"
     assert (rollout["tdmpc2_plan_mean"][:, 1:].abs().sum((-1, -2)) > 0).all(), "planner mean not carried"
+
+
+def test_planning_off_acts_with_the_policy_prior():
+    """mpc=false (planning off, for speed): the prior's mean when evaluating, a sample when exploring."""
+    torch.manual_seed(0)
+    agent = TdMpc2Agent(small_config(mpc=False), OBS_DIM, ACTION_DIM, NUM_TASKS)
+    agent.planner.forward = lambda *args, **kw: pytest.fail("the planner ran with mpc=false")
+    num_envs = 4
+    obs, task = torch.randn(num_envs, OBS_DIM), torch.arange(num_envs) % NUM_TASKS
+    is_init = torch.ones(num_envs, dtype=torch.bool)
+    state = agent.model.initial_state(num_envs)
+    plan_mean = torch.zeros(num_envs, agent.cfg.horizon, ACTION_DIM)
+    action, _, mean_out = agent.act(obs, task, is_init, state, plan_mean, explore=False)
+    with torch.no_grad():
+        model = agent.model.eval()
+        hidden, _ = model.embed_step(obs, state, is_init)
+        z = model.encode(hidden, model.task_vector(task))
+        expected = model.pi(z, model.task_vector(task), model.action_mask(task))[1]
+    err = (action - expected).abs().max().item()
+    assert err < 1e-6, f"evaluation action differs from the prior's mean by {err}"
+    assert torch.equal(mean_out, plan_mean), "the plan mean changed without planning"
+    explored = agent.act(obs, task, is_init, state, plan_mean, explore=True)[0]
+    assert (explored - expected).abs().max() > 1e-3, "exploring returned the deterministic action"
 
 
 def mean_reward(env, policy, steps, seed):

@@ -4,6 +4,7 @@ import torch
 from tensordict import TensorDict
 
 from algos.sac.agent import SACAgent, SACConfig
+from algos.sac.loss import LEARN_KEY
 from algos.sac.networks import NetworkSizes
 
 OBS, ACT, TASKS = 30, 4, 5
@@ -57,7 +58,7 @@ def test_sequence_embeddings_match_collection_path():
     agent = make_agent(burn_in=0)
     data = rollout(agent, 8)
     window = data[:, 3:8]  # starts mid-episode: the stored state must carry the history
-    flat = agent.loss.transitions(window)
+    flat = agent.loss.transitions(window).reshape(-1)
     expected = data["embedding"][:, 3:8].reshape(-1, data["embedding"].shape[-1])
     err = (flat["embedding"] - expected).abs().max().item()
     assert err < 1e-5, f"training embeddings differ from collection by {err} (expected < 1e-5)"
@@ -75,9 +76,11 @@ def test_burn_in_steps_get_no_gradient_and_no_loss_unless_episode_start():
     data["is_init"][0, 0] = True  # ...except row 0, marked as an episode start: its first steps are trained
     obs = data["observation"].clone().requires_grad_(True)
     data.set("observation", obs)
-    flat = agent.loss.transitions(data)
-    assert flat.shape[0] == 6 + 3 + 3, f"{flat.shape[0]} trained transitions, expected 12 (6 + 3 + 3)"
-    flat["embedding"].sum().backward()
+    data = agent.loss.transitions(data)
+    trained = int(data[LEARN_KEY].sum())
+    assert trained == 6 + 3 + 3, f"{trained} trained transitions, expected 12 (6 + 3 + 3)"
+    assert not data[LEARN_KEY][1:, :3].any(), "burn-in steps of rows 1-2 are in the loss mask"
+    data["embedding"][data[LEARN_KEY]].sum().backward()
     grad = obs.grad.abs().sum(-1)
     assert (grad[1:, :3] == 0).all(), f"burn-in observations of rows 1-2 got gradient {grad[1:, :3]}"
     assert (grad[0, :3] > 0).all(), f"episode-start row lost gradient on its first steps: {grad[0, :3]}"
@@ -111,7 +114,9 @@ def test_update_moves_weights_and_soft_updates_targets():
     actor0 = [p.detach().clone() for p in agent.actor.parameters()]
     scalars = agent.update(data)
     for key in ("loss_qvalue", "loss_actor", "loss_alpha", "alpha", "entropy"):
-        assert key in scalars and torch.isfinite(torch.tensor(scalars[key])), f"{key} missing or not finite: {scalars}"
+        assert key in scalars and torch.isfinite(torch.as_tensor(scalars[key])), (
+            f"{key} missing or not finite: {scalars}"
+        )
     moved = any((p - q).abs().max() > 0 for p, q in zip(agent.actor.parameters(), actor0, strict=True))
     assert moved, "the collection policy's actor did not change after an update (weights not shared?)"
     online1, target1 = sac.qvalue_network_params.detach(), sac.target_qvalue_network_params.detach()
