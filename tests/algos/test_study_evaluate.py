@@ -16,7 +16,8 @@ REPO = Path(__file__).resolve().parents[2]
 
 def test_evaluate_script_runs_a_checkpoint_and_random_on_identical_episodes(tmp_path):
     run_dir = tmp_path / "run"
-    overrides = ["algo=sac", "experiment=smoke", f"run_dir={run_dir}", "training.total_steps=100"]
+    overrides = ["algo=sac", "experiment=smoke", f"run_dir={run_dir}", "training.total_steps=40"]
+    overrides += ["training.steps_per_collect=10"]
     overrides += ["training.eval_episodes=2", "logger.tensorboard=false", "logger.console=false"]
     train(compose_config(overrides))
     checkpoint = run_dir / "checkpoints" / "best.pt"
@@ -43,7 +44,7 @@ def test_evaluate_script_runs_a_checkpoint_and_random_on_identical_episodes(tmp_
     report = json.loads((out / "report.json").read_text())
     assert report["compared"] == ["sac", "random"], report["compared"]
     agents = {a["name"]: a for a in report["meta"]["agents"]}
-    assert agents["sac"]["trained_env_steps"] == 100 and agents["random"]["checkpoint"] is None, agents
+    assert agents["sac"]["trained_env_steps"] == 40 and agents["random"]["checkpoint"] is None, agents
     with open(out / "p_values.csv", newline="") as handle:
         p_rows = list(csv.DictReader(handle))
     overall = [r for r in p_rows if r["grouping"] == "task" and r["group"] == "Mean" and r["metric"] == "path_ratio"]
@@ -52,3 +53,10 @@ def test_evaluate_script_runs_a_checkpoint_and_random_on_identical_episodes(tmp_
     again = run_evaluation(tmp_path / "retab", records=out / "episodes.json")
     assert (tmp_path / "retab" / "table.csv").read_text() == (out / "table.csv").read_text(), "re-tabulation differs"
     assert again["meta"]["retabulated_from"].endswith("episodes.json"), again["meta"]
+
+    # generalisation: the agent (trained on P01 only) on a held-out patient
+    held = run_evaluation(tmp_path / "held", [str(checkpoint)], episodes=2, num_envs=2, held_out=["P02"])
+    patients = {r["patient"] for records in held["records"].values() for r in records}
+    assert patients == {"P02"}, f"held-out evaluation ran on {patients}"
+    note = "Held-out patients (not seen in training): P02."
+    assert note in (tmp_path / "held" / "table.md").read_text(), "the table does not name the held-out patient"
