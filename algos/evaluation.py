@@ -85,7 +85,7 @@ def run_episodes(
     record_keys: Sequence | None = None,
 ) -> tuple[list[dict], TensorDictBase | None]:
     """The first `num_episodes` episodes of `env` seeded with `seed`: per-episode metric records,
-    and, if `record_keys` is given, their transitions (flat [N], episodes contiguous, same order).
+    and, if `record_keys` is given, their transitions (flat [N] on the CPU, episodes contiguous, same order).
 
     Environment i runs its episodes 0..K-1 (K = ceil(num_episodes / E)); episodes are taken in
     (episode number, environment) order, so the set depends only on `seed`, E and `num_episodes`
@@ -117,7 +117,7 @@ def run_episodes(
         td, td_next = env.step_and_maybe_reset(td)
         nxt = td["next"]
         if record_keys is not None:
-            step = td.select(*record_keys, strict=False)
+            step = td.select(*record_keys, strict=False).to("cpu")  # one transfer per step, not per env
             for env_id in range(num_envs):
                 if len(finished[env_id]) < per_env:
                     running[env_id].append(step[env_id].clone())
