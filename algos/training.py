@@ -72,6 +72,7 @@ class TrainSettings:
     replay_capacity: int = 1_000_000
     replay_storage: str = "memory"
     store_recurrent_state: bool = True
+    time_limit_s: float | None = None  # stop (final evaluation + checkpoint) after this much wall time
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -94,6 +95,7 @@ class TrainSettings:
             "replay_storage": (lambda v: v in ("memory", "memmap"), "'memory' or 'memmap'"),
             "store_recurrent_state": (lambda v: isinstance(v, bool), "true or false"),
             "seed": (int_at_least(0), "an int >= 0"),
+            "time_limit_s": (lambda v: v is None or (isinstance(v, int | float) and v > 0), "null or a number > 0"),
         }
         for name, (ok, valid) in rules.items():
             if not ok(getattr(self, name)):
@@ -169,7 +171,7 @@ def make_env(env_config: EnvConfig, num_envs: int, device: str, seed: int, agent
     transforms = [InitTracker()]
     primer = agent.make_primer() if agent is not None else None
     if primer is not None:
-        transforms.append(primer)
+        transforms.append(primer.to(base.device))  # its zeros are made on the primer's own device
     return TransformedEnv(base, Compose(*transforms))
 
 
@@ -358,13 +360,14 @@ def train(cfg: dict[str, Any]) -> dict[str, Any]:
     last_eval: dict[str, dict[str, float]] = {}
     update_scalars: list[dict[str, float]] = []
     tick_time, tick_steps, tick_updates = time.monotonic(), counters.env_steps, counters.updates
+    start_time = tick_time
     try:
         for batch in collector:
             # collect -> store
             # (the flag set here applies to the next batch, which starts at the updated counter)
             new_steps = batch.numel() * dp.world_size  # every rank collects as many
             explore.heatup = counters.env_steps + new_steps < settings.heatup_steps
-            buffer.extend(transitions_for_replay(batch, replay_keys))
+            buffer.extend(transitions_for_replay(batch, replay_keys).to("cpu"))  # replay lives in host memory
             counters.env_steps += new_steps
             ended = dp.finished_episodes(batch)  # over all ranks
             counters.episodes += int(ended["next", "done"].sum())
@@ -380,7 +383,10 @@ def train(cfg: dict[str, Any]) -> dict[str, Any]:
                     counters.pending_updates -= 1.0
 
             # evaluate (deterministic, fixed episodes) and keep the best
-            if counters.env_steps >= counters.next_eval_step or counters.env_steps >= settings.total_steps:
+            out_of_time = settings.time_limit_s is not None and time.monotonic() - start_time >= settings.time_limit_s
+            out_of_time = dp.broadcast_object(out_of_time)  # all ranks stop at the same batch (rank 0's clock)
+            last_batch = counters.env_steps >= settings.total_steps or out_of_time
+            if counters.env_steps >= counters.next_eval_step or last_batch:
                 last_eval = dp.evaluate(eval_env, eval_policy, settings.eval_episodes, settings.eval_seed)
                 logger.log(flatten_metrics(last_eval), counters.env_steps)
                 counters.next_eval_step = counters.env_steps + settings.eval_every_steps
@@ -416,7 +422,7 @@ def train(cfg: dict[str, Any]) -> dict[str, Any]:
                 logger.progress(counters.env_steps, counters.updates, steps_per_s, updates_per_s)
 
             # checkpoint
-            finished = counters.env_steps >= settings.total_steps
+            finished = last_batch
             if counters.env_steps >= counters.next_checkpoint_step or finished:
                 counters.next_checkpoint_step = counters.env_steps + settings.checkpoint_every_steps
                 dp.save_latest(checkpoints, payload(), buffer, counters.env_steps)  # written by rank 0

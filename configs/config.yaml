@@ -27,6 +27,7 @@ training:
   eval_seed: 1000003             # fixed evaluation episodes
   checkpoint_every_steps: 250000
   log_every_steps: 10000
+  time_limit_s: null             # wall-clock seconds; the run then evaluates, checkpoints and stops
 
 replay:
   capacity: 1000000              # transitions; up to 1e7 (use storage=memmap for large buffers)

@@ -51,6 +51,9 @@ case "$stage" in
       --json "$OUT/bench_tdmpc2_cuda.json" 2>&1 | tail -12
     ;;
   sac_a1)
+    timeout 75 python3 scripts/gpu_check.py --device cuda:0 --skip-cases \
+      --cpu-reference .device-carry/parity/parity_cpu.npz --save-trajectory "$OUT/parity_cuda.npz" \
+      --json "$OUT/gpu_parity.json" 2>&1 | grep -v "^Module\|^Warp\|^ \|warn"
     python3 scripts/train.py algo=sac experiment=gpu_sac_a1 hydra.run.dir="$RUNS/sac_a1" "$@" 2>&1 | tail -40
     keep_run sac_a1
     ;;

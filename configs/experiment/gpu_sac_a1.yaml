@@ -14,9 +14,9 @@ algo:
   batch_size: 64
 training:
   total_steps: 500000
-  time_limit_s: 420            # leaves room for start-up and the final evaluation in 10 minutes
+  time_limit_s: 330            # leaves room for start-up and the final evaluation in 10 minutes
   steps_per_collect: 20
-  eval_every_steps: 50000
+  eval_every_steps: 100000
   eval_episodes: 250
   eval_num_envs: 250
   checkpoint_every_steps: 50000
