@@ -623,12 +623,30 @@ def add_rhs(rhs: wp.array2d(dtype=wp.float64), e: int, p: int, f: wp.vec3d):
         rhs[e, 3 * p + a] = rhs[e, 3 * p + a] + f[a]
 
 
+@wp.func
+def wall_penalty(gap: wp.float64, stiffness: wp.float64, skin: wp.float64):
+    """(normal force, its derivative with penetration) of the wall penalty at clearance `gap` (mm).
+
+    The force ramps up quadratically over a skin of width `skin` centred on the wall and is linear
+    (slope `stiffness`) beyond, so force and stiffness are continuous in position: a node touching
+    the wall does not switch a full penalty stiffness on or off from one sub-step to the next, which
+    made trajectories sensitive to rounding. `skin = 0` is the plain one-sided linear penalty.
+    """
+    depth = skin * wp.float64(0.5) - gap
+    if depth <= F0:
+        return wp.vec2d(F0, F0)
+    if depth < skin:
+        return wp.vec2d(stiffness * depth * depth / (wp.float64(2.0) * skin), stiffness * depth / skin)
+    return wp.vec2d(stiffness * (depth - skin * wp.float64(0.5)), stiffness)
+
+
 @wp.kernel
 def assemble_and_solve(
     chain_info: wp.array2d(dtype=wp.int32),
     fault: wp.array(dtype=wp.int32),
     dt: wp.float64,
     contact_stiffness: wp.float64,
+    contact_skin: wp.float64,
     friction: wp.float64,
     friction_speed: wp.float64,
     velocity_damping: wp.float64,
@@ -677,9 +695,10 @@ def assemble_and_solve(
             hess = eye * (mass * inv_dt2)
             gap = ch_gap[e, p]
             nrm = ch_normal[e, p]
-            if gap < F0:
-                grad = grad - nrm * (contact_stiffness * gap)
-                hess = hess + wp.outer(nrm, nrm) * contact_stiffness
+            penalty = wall_penalty(gap, contact_stiffness, contact_skin)
+            if penalty[1] > F0:
+                grad = grad + nrm * penalty[0]
+                hess = hess + wp.outer(nrm, nrm) * penalty[1]
             if ch_force0[e, p] > F0 and friction > F0:
                 # Coulomb friction as implicit viscous drag with the lagged slip speed: it only ever
                 # opposes the new slip (no reversal chatter) and equals mu N while sliding steadily.
@@ -775,11 +794,9 @@ def assemble_and_solve(
         if ch_free[e, p] == 1:
             dx = wp.vec3d(rhs[e, 3 * p], rhs[e, 3 * p + 1], rhs[e, 3 * p + 2]) * shrink
             ch_x[e, p] = ch_x[e, p] + dx
-            # Normal force the solve applied: penalty on the linearised clearance at the new position.
-            fn = F0
-            if ch_gap[e, p] < F0:
-                fn = wp.max(F0, -(ch_gap[e, p] - wp.dot(ch_normal[e, p], dx)) * contact_stiffness)
-            ch_fn[e, p] = fn
+            # Normal force the solve applied: the penalty's linear model at the new position.
+            penalty = wall_penalty(ch_gap[e, p], contact_stiffness, contact_skin)
+            ch_fn[e, p] = wp.max(F0, penalty[0] + penalty[1] * wp.dot(ch_normal[e, p], dx))
 
 
 @wp.kernel
@@ -977,10 +994,9 @@ def refine_projection(
             field, patient[e], scale[e, 0], scale[e, 1], wp.vec3(wp.float32(q[0]), wp.float32(q[1]), wp.float32(q[2]))
         )
         gap = -wp.float64(r[3]) - ch_radius[e, p]
-        if gap < -max_penetration:
-            q = q + wp.vec3d(wp.float64(r[0]), wp.float64(r[1]), wp.float64(r[2])) * (
-                gap + max_penetration * wp.float64(0.5)
-            )
+        # Back to exactly the allowed depth (not shallower): the result stays continuous in the input.
+        if gap < -max_penetration * wp.float64(1.0 + 1.0e-6):
+            q = q + wp.vec3d(wp.float64(r[0]), wp.float64(r[1]), wp.float64(r[2])) * (gap + max_penetration)
             moved = 1
         else:
             break

@@ -6,8 +6,12 @@ made beforehand on any CPU machine:
     python scripts/gpu_check.py --write-cpu-reference parity_cpu.npz          # on a CPU machine
     python scripts/gpu_check.py --device cuda:0 --cpu-reference parity_cpu.npz --json out.json
 
-Parity scenario: four environments (patients P01/P02, the env's seeded episodes), 100 steps of a
-fixed gentle action sequence; the wire and catheter node positions must agree to float32 level.
+Parity scenario (`envs/parity.py`): four environments (patients P01/P02, the env's seeded episodes),
+100 steps of a fixed, mostly pushing action sequence. Rows: the wire tips after the first step (must
+agree to rounding level), after 100 steps and all nodes at the end (float32 level). Contact-rich
+trajectories amplify rounding differences over many steps; the reference file also holds a CPU run
+with every node moved by 1e-9 mm, and the script prints how that CPU-vs-CPU difference grows next
+to the CUDA-vs-CPU one, so the two can be compared.
 """
 
 import argparse
@@ -21,30 +25,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
-from envs.config import EnvConfig  # noqa: E402
 from envs.io_utils import atomic_write_bytes, atomic_write_text  # noqa: E402
-from envs.thrombonav_env import ACTION_DIM, ThromboNavEnv  # noqa: E402
+from envs.parity import SENSITIVITY_EPS_MM, run_parity  # noqa: E402
 
-PARITY_STEPS = 100
 PARITY_TOLERANCE_MM = 1e-2
-
-
-def parity_actions() -> np.ndarray:
-    rng = np.random.default_rng(12345)
-    actions = rng.uniform(-0.3, 1.0, size=(PARITY_STEPS, 4, ACTION_DIM)).astype(np.float32)
-    actions[:, :, [1, 3]] *= 0.3  # mostly pushing, a little rotation
-    return actions
-
-
-def run_parity(device: str) -> tuple[np.ndarray, np.ndarray]:
-    env = ThromboNavEnv(batch_size=[4], device=device, config=EnvConfig(patients=("P01", "P02")), seed=7)
-    td = env.reset()
-    tips = []
-    for action in parity_actions():
-        td["action"] = torch.as_tensor(action, device=env.device)
-        td = env.step(td)["next"]
-        tips.append(env.sim.wire_tip().cpu().numpy())
-    return np.stack(tips), env.sim.x.cpu().numpy()
+#: One step from the same state: rounding differences only (contact has not yet amplified them).
+FIRST_STEP_TOLERANCE_MM = 1e-5
 
 
 def main() -> int:
@@ -59,8 +45,9 @@ def main() -> int:
 
     if args.write_cpu_reference:
         tips, x = run_parity("cpu")
+        tips_perturbed, _ = run_parity("cpu", SENSITIVITY_EPS_MM)
         buf = io.BytesIO()
-        np.savez_compressed(buf, tips=tips, x=x)
+        np.savez_compressed(buf, tips=tips, x=x, tips_perturbed=tips_perturbed)
         atomic_write_bytes(args.write_cpu_reference, buf.getvalue())
         print(f"wrote {args.write_cpu_reference}: tips {tips.shape}, nodes {x.shape}")
         return 0
@@ -81,6 +68,10 @@ def main() -> int:
         tip_err = float(per_step.max())
         above = np.flatnonzero(per_step > PARITY_TOLERANCE_MM)
         growth = ", ".join(f"{k}:{per_step[k]:.2g}" for k in (0, 9, 24, 49, 74, 99) if k < len(per_step))
+        if "tips_perturbed" in ref:
+            self_err = np.abs(ref["tips_perturbed"] - ref["tips"]).max(axis=(1, 2))
+            self_growth = ", ".join(f"{k}:{self_err[k]:.2g}" for k in (0, 9, 24, 49, 74, 99) if k < len(self_err))
+            print(f"parity: CPU vs CPU with nodes moved {SENSITIVITY_EPS_MM:g} mm, per step: {self_growth}")
         print(
             f"parity: worst tip error per step {growth}; first step above tolerance: "
             f"{int(above[0]) if above.size else 'none'}"
@@ -90,10 +81,13 @@ def main() -> int:
             np.savez_compressed(buf, tips=tips, x=x)
             atomic_write_bytes(args.save_trajectory, buf.getvalue())
         node_err = float(np.max(np.abs(x - ref["x"])))
-        for name, err in (("parity_wire_tip_100_steps_mm", tip_err), ("parity_all_nodes_final_mm", node_err)):
-            rows.append(
-                {"check": name, "error": err, "tolerance": PARITY_TOLERANCE_MM, "passed": err <= PARITY_TOLERANCE_MM}
-            )
+        checks = (
+            ("parity_wire_tip_first_step_mm", float(per_step[0]), FIRST_STEP_TOLERANCE_MM),
+            ("parity_wire_tip_100_steps_mm", tip_err, PARITY_TOLERANCE_MM),
+            ("parity_all_nodes_final_mm", node_err, PARITY_TOLERANCE_MM),
+        )
+        for name, err, tol in checks:
+            rows.append({"check": name, "error": err, "tolerance": tol, "passed": err <= tol})
     name = torch.cuda.get_device_name(0) if torch.cuda.is_available() else "cpu"
     print(f"GPU self-check on {name} ({args.device})")
     print(f"{'check':36s} {'error':>12s} {'tolerance':>10s}  result")
