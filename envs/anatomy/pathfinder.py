@@ -271,10 +271,10 @@ class Pathfinder:
     # ----------------------------------------------------------------- polylines
     def _piece(self, vessel: int, arc_from: float, arc_to: float) -> np.ndarray:
         """The centerline of `vessel` from `arc_from` to `arc_to` (either direction), interpolated ends."""
-        s = self._arcs[vessel]
+        s, points = self._arcs[vessel], self._points[vessel]
         lo, hi = min(arc_from, arc_to), max(arc_from, arc_to)
-        inner = self._points[vessel][(s > lo) & (s < hi)]
-        ends, _ = self.point_at(vessel, np.array([lo, hi]))
+        inner = points[(s > lo) & (s < hi)]
+        ends = np.stack([np.interp([lo, hi], s, points[:, axis]) for axis in range(3)], axis=1)
         piece = np.concatenate([ends[:1], inner, ends[1:]])
         return piece[::-1] if arc_from > arc_to else piece
 
