@@ -886,7 +886,7 @@ def place_along_route(
     node_s: wp.array(dtype=wp.float64),
     lengths: wp.array(dtype=wp.float64),
     n_cath: int,
-    reset_mask: wp.array(dtype=wp.int32),
+    env_ids: wp.array(dtype=wp.int32),
     route: wp.array2d(dtype=wp.vec3d),
     route_arc: wp.array2d(dtype=wp.float64),
     route_count: wp.array(dtype=wp.int32),
@@ -898,10 +898,10 @@ def place_along_route(
     node_class: wp.array2d(dtype=wp.int32),
     wall_qgap: wp.array2d(dtype=wp.float64),
 ):
-    """Lay every inserted node on the route polyline at its depth (straight past the route's end)."""
-    e, g = wp.tid()
-    if reset_mask[e] == 0:
-        return
+    """Lay every inserted node of environment `env_ids[r]` on route r at its depth (straight past
+    the route's end). Only the environments being reset are launched (dim = (resets, nodes))."""
+    r, g = wp.tid()
+    e = env_ids[r]
     dev = int(0)
     if g >= n_cath:
         dev = 1
@@ -911,12 +911,12 @@ def place_along_route(
     force[e, g] = wp.float32(0.0)
     node_class[e, g] = 2
     wall_qgap[e, g] = UNKNOWN_GAP
-    m = route_count[e]
+    m = route_count[r]
     if depth <= F0 or m < 2:
         return
-    j = wp.clamp(upper_bound_row(route_arc, e, 0, m, depth) - 1, 0, m - 2)
-    a = (depth - route_arc[e, j]) / (route_arc[e, j + 1] - route_arc[e, j])
-    x[e, g] = route[e, j] + (route[e, j + 1] - route[e, j]) * a
+    j = wp.clamp(upper_bound_row(route_arc, r, 0, m, depth) - 1, 0, m - 2)
+    a = (depth - route_arc[r, j]) / (route_arc[r, j + 1] - route_arc[r, j])
+    x[e, g] = route[r, j] + (route[r, j + 1] - route[r, j]) * a
 
 
 @wp.kernel

@@ -303,15 +303,14 @@ class RodSolver:
                 f"[0, {self.model.max_inserted_np.round(1).tolist()}] mm"
             )
         m = max(2, max(len(r) for r in routes)) if routes else 2
-        e = self.num_envs
-        route = np.zeros((e, m, 3))
-        arc = np.zeros((e, m))
-        count = np.zeros(e, dtype=np.int32)
-        for k, i in enumerate(idx):
+        route = np.zeros((len(idx), m, 3))  # compact: one row per environment being reset
+        arc = np.zeros((len(idx), m))
+        count = np.zeros(len(idx), dtype=np.int32)
+        for k in range(len(idx)):
             r = np.asarray(routes[k], dtype=np.float64)
-            route[i, : len(r)] = r
-            arc[i, : len(r)] = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(r, axis=0), axis=1))])
-            count[i] = len(r)
+            route[k, : len(r)] = r
+            arc[k, : len(r)] = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(r, axis=0), axis=1))])
+            count[k] = len(r)
         dev = self.model.device
         inserted = state.inserted.numpy()
         inserted[idx] = ins
@@ -323,16 +322,15 @@ class RodSolver:
         fault = state.fault.numpy()
         fault[idx] = 0
         state.fault.assign(fault)
-        mask_wp = wp.array(mask.astype(np.int32), dtype=wp.int32, device=dev)
         md = self.model
         wp.launch(
             K.place_along_route,
-            dim=(e, md.num_nodes),
+            dim=(len(idx), md.num_nodes),
             inputs=[
                 md.node_s,
                 md.lengths,
                 md.n_cath,
-                mask_wp,
+                wp.array(idx.astype(np.int32), dtype=wp.int32, device=dev),
                 wp.array(route, dtype=wp.vec3d, device=dev),
                 wp.array(arc, dtype=wp.float64, device=dev),
                 wp.array(count, dtype=wp.int32, device=dev),
