@@ -359,12 +359,14 @@ class Pipeline:
             for task in trained:
                 by_agent, meta = read_records(self.run_dir / "datasets" / task / "episodes.json")
                 records += by_agent[f"single_task_{task}"]
-                agents.append({"name": f"single_task_{task}", "checkpoint": meta["checkpoint"]})
-            env = load_checkpoint(agents[0]["checkpoint"])["env_config"]
+                payload = load_checkpoint(meta["checkpoint"])
+                steps = payload["counters"]["env_steps"]
+                agents.append({"name": task, "checkpoint": meta["checkpoint"], "trained_env_steps": steps})
+            env = payload["env_config"]
             meta = {
                 "agents": agents,
                 "seed": self.settings.collect.seed,
-                "held_out": list(self.settings.held_out_patients),
+                "held_out": [],  # recorded on the training patients
                 "env_config": {**env, "tasks": list(trained)},
             }
             write_report(directory, {f"{self.settings.single_task.algo} (single-task)": records}, meta)

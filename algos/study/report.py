@@ -81,6 +81,10 @@ def _notes(meta: dict[str, Any], compared: tuple[str, str] | None, episodes: int
         "path length). Forces: guidewire-tip contact force, per-episode mean and peak. Mean ± sample SD over "
         "episodes.",
     ]
+    trained = [(a["name"], a["trained_env_steps"]) for a in meta.get("agents", []) if a.get("trained_env_steps")]
+    if trained:
+        listed = ", ".join(f"{name} {steps:,}" for name, steps in trained)
+        notes.append(f"Exploration steps of training: {listed}.")
     if compared is not None:
         notes.append(
             f"p: two-tailed paired Student's t-test, {compared[0]} vs {compared[1]}, on the matched episodes (PT: "
