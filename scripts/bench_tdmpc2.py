@@ -1,184 +1,463 @@
-"""Benchmark our TD-MPC2 against torchrl 0.15's port at the same model size (5M) on this machine.
+"""Our TD-MPC2 against torchrl 0.15's TD-MPC2 port, side by side in one run (BENCHMARKS.md).
 
-Measures planning latency vs. number of environments (one planner call for all E), update steps/s
-on [256, T] batches, and end-to-end training env steps/s (plan + step a dummy env + 1 update per
-env step, UTD 1). Prints a table; `--json PATH` writes the numbers. Speed is never asserted in tests.
-Usage: python scripts/bench_tdmpc2.py --num-envs 1 4 16 64 256 --json bench_tdmpc2.json
+Both use the same model-size preset (5M by default, `algos/tdmpc2/config.py`), the same planner
+settings (horizon, iterations, samples, policy-prior trajectories, elites, temperature, std range,
+discount), batch size and update-to-data ratio:
+
+- planning: one acting call for E environments (--num-envs). Ours: LSTM step, encoder and batched
+  MPPI for all E at once. torchrl: `TdMpc2Planner` as shipped, which encodes all E and then plans
+  each environment in a Python loop (`_plan_single`). Above --torchrl-max-envs, torchrl's latency
+  is extrapolated linearly from the largest E measured (its loop makes it linear), and marked so;
+- updates/s: one update on a [batch, T] batch of random sequences. Ours: T = burn_in + horizon
+  rows (the LSTM runs over all of them), termination head, task embedding. torchrl: T = horizon,
+  through its own `TdMpc2OptimizationStepper` with the optimisers its trainer builds (Adam, encoder
+  at 0.3 x lr, actor eps 1e-5), clipping at 20 and the target-Q update;
+- training: end-to-end exploration steps/s of one loop run for both, as `algos/training.py` runs
+  it (--train-envs): the real batched ThromboNavEnv (patient P01, all five tasks) under a TorchRL
+  `Collector` with the agent's exploring policy, the same `SliceSampler` replay
+  (`algos/replay.py`), and --utd updates per exploration step, after a random-action heat-up.
+
+Every timing synchronises CUDA before reading the clock. The first calls (allocation, compilation,
+CUDA-graph recording) are excluded and reported apart as `first_call_s`. Prints tables; --json
+writes every number. Nothing here is asserted by tests.
+
+    python scripts/bench_tdmpc2.py --device cpu --num-envs 1 4 16 --train-envs 4 --json out.json
+    python scripts/bench_tdmpc2.py --device cuda --compile --num-envs 1 16 256 1024 4096
 """
 
 from __future__ import annotations
 
 import argparse
+import datetime
 import json
+import platform
+import sys
 import time
+from pathlib import Path
+from types import SimpleNamespace
 
 import torch
+import yaml
 from tensordict import TensorDict
 
-from algos.tdmpc2.agent import TdMpc2Agent
-from algos.tdmpc2.config import TdMpc2Config
-from envs.io_utils import atomic_write_text
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-OBS_DIM, ACTION_DIM, NUM_TASKS = 30, 4, 5
+from torchrl.collectors import Collector  # noqa: E402
+from torchrl.envs import Compose, InitTracker, TransformedEnv  # noqa: E402
+
+from algos.evaluation import RandomPolicy  # noqa: E402
+from algos.replay import make_replay_buffer, sample_sequences, transitions_for_replay  # noqa: E402
+from algos.tdmpc2.agent import TdMpc2Agent  # noqa: E402
+from algos.tdmpc2.config import TdMpc2Config  # noqa: E402
+from envs.config import EnvConfig  # noqa: E402
+from envs.io_utils import atomic_write_text  # noqa: E402
+from envs.tasks import TASK_NAMES  # noqa: E402
+from envs.thrombonav_env import ACTION_DIM, NUM_TASKS, OBS_DIM, ThromboNavEnv  # noqa: E402
+
+FRAMEWORKS = ("ours", "ours+compile", "torchrl")
+MEASURES = ("planning", "updates", "training")
 
 
-def timed(fn, repeats: int) -> float:
-    fn()  # warm-up (and compilation)
+def sync(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
+def timed(fn, repeats: int, warmup: int, device: torch.device) -> tuple[float, float]:
+    """(seconds of the first call, mean seconds per call after `warmup` calls)."""
+    sync(device)
+    start = time.perf_counter()
+    fn()
+    sync(device)
+    first = time.perf_counter() - start
+    for _ in range(warmup - 1):
+        fn()
+    sync(device)
     start = time.perf_counter()
     for _ in range(repeats):
         fn()
-    return (time.perf_counter() - start) / repeats
+    sync(device)
+    return first, (time.perf_counter() - start) / repeats
 
 
-def ours(cfg: TdMpc2Config, device: str):
-    agent = TdMpc2Agent(cfg, OBS_DIM, ACTION_DIM, NUM_TASKS, device)
-    policy = agent.policy(explore=True)
+def random_sequences(batch: int, rows: int, device: torch.device, multitask: bool) -> TensorDict:
+    """A [batch, rows] replay sample of random transitions (what the update sees, minus real data)."""
+    data = {
+        "observation": torch.randn(batch, rows, OBS_DIM),
+        "action": torch.rand(batch, rows, ACTION_DIM) * 2 - 1,
+        "is_init": torch.zeros(batch, rows, 1, dtype=torch.bool),
+        "next": {
+            "observation": torch.randn(batch, rows, OBS_DIM),
+            "reward": torch.randn(batch, rows, 1) * 0.01,
+            "terminated": torch.zeros(batch, rows, 1, dtype=torch.bool),
+            "done": torch.zeros(batch, rows, 1, dtype=torch.bool),
+        },
+    }
+    if multitask:
+        data["task_index"] = torch.randint(0, NUM_TASKS, (batch, 1)).expand(batch, rows).clone()
+    return TensorDict(data, [batch, rows]).to(device)
 
-    def plan(num_envs):
+
+class Ours:
+    """algos/tdmpc2: multi-task, LSTM embedder, termination head, batched MPPI (eager or compiled)."""
+
+    def __init__(self, cfg: TdMpc2Config, device: torch.device, batch_size: int) -> None:
+        self.name = "ours+compile" if cfg.compile else "ours"
+        self.warmup = 3 if cfg.compile else 1  # compiled: the first calls compile and record CUDA graphs
+        self.agent = TdMpc2Agent(cfg, OBS_DIM, ACTION_DIM, NUM_TASKS, device)
+        self.policy = self.agent.policy(explore=True)
+        self.sequence_length, self.replay_keys = cfg.sequence_length, tuple(self.agent.recurrent_keys)
+        self.primer = self.agent.make_primer().to(device)
+        self.device, self.batch_size = device, batch_size
+        self.num_parameters = sum(p.numel() for p in self.agent.model.parameters() if p.requires_grad)
+
+    def acting_input(self, num_envs: int) -> TensorDict:
+        """What the collector hands the policy: observations, tasks, episode flags, carried state."""
         td = TensorDict(
             {
-                "observation": torch.randn(num_envs, OBS_DIM, device=device),
-                "task_index": torch.randint(0, NUM_TASKS, (num_envs,), device=device),
-                "is_init": torch.zeros(num_envs, 1, dtype=torch.bool, device=device),
+                "observation": torch.randn(num_envs, OBS_DIM),
+                "task_index": torch.randint(0, NUM_TASKS, (num_envs,)),
+                "is_init": torch.zeros(num_envs, 1, dtype=torch.bool),
             },
             [num_envs],
+        ).to(self.device)
+        return td.update(self.primer.primers.zero((num_envs,)).to(self.device))
+
+    def update_batch(self) -> TensorDict:
+        return random_sequences(self.batch_size, self.sequence_length, self.device, multitask=True)
+
+    def update(self, batch: TensorDict) -> None:
+        self.agent.update(batch)
+
+
+class TorchRLPort:
+    """torchrl 0.15's TD-MPC2 (torchrl.objectives.tdmpc2, modules.planners, models), as its trainer builds it."""
+
+    name = "torchrl"
+    warmup = 1
+
+    def __init__(self, cfg: TdMpc2Config, device: torch.device, batch_size: int) -> None:
+        from torchrl.modules import TdMpc2Planner
+        from torchrl.objectives import TdMpc2Loss
+        from torchrl.trainers.algorithms.configs.modules import (
+            _make_tdmpc2_policy_prior,
+            _make_tdmpc2_q_ensemble,
+            _make_tdmpc2_world_model,
         )
-        return lambda: policy(td)
+        from torchrl.trainers.algorithms.tdmpc2 import TdMpc2OptimizationStepper
 
-    batch_rows = cfg.sequence_length
-    batch = TensorDict(
-        {
-            "observation": torch.randn(256, batch_rows, OBS_DIM),
-            "action": torch.rand(256, batch_rows, ACTION_DIM) * 2 - 1,
-            "task_index": torch.randint(0, NUM_TASKS, (256, batch_rows)),
-            "is_init": torch.zeros(256, batch_rows, 1, dtype=torch.bool),
-            "next": {
-                "observation": torch.randn(256, batch_rows, OBS_DIM),
-                "reward": torch.randn(256, batch_rows, 1) * 0.01,
-                "terminated": torch.zeros(256, batch_rows, 1, dtype=torch.bool),
-                "done": torch.zeros(256, batch_rows, 1, dtype=torch.bool),
-            },
-        },
-        [256, batch_rows],
-    ).to(device)
-    return plan, lambda: agent.update(batch)
+        common = {"num_bins": cfg.num_bins, "device": device}
+        # enc_layers counts the encoder's output layer (official code); torchrl's depth counts hidden layers
+        world = _make_tdmpc2_world_model(
+            observation_dim=OBS_DIM,
+            action_dim=ACTION_DIM,
+            latent_dim=cfg.latent_dim,
+            encoder_dim=cfg.enc_dim,
+            encoder_depth=cfg.enc_layers - 1,
+            mlp_dim=cfg.mlp_dim,
+            simnorm_dim=cfg.simnorm_dim,
+            **common,
+        )
+        prior = _make_tdmpc2_policy_prior(
+            latent_dim=cfg.latent_dim,
+            action_dim=ACTION_DIM,
+            mlp_dim=cfg.mlp_dim,
+            log_std_min=cfg.log_std_min,
+            log_std_max=cfg.log_std_max,
+            device=device,
+        )
+        q_ensemble = _make_tdmpc2_q_ensemble(
+            latent_dim=cfg.latent_dim,
+            action_dim=ACTION_DIM,
+            mlp_dim=cfg.mlp_dim,
+            num_q=cfg.num_q,
+            vmin=cfg.vmin,
+            vmax=cfg.vmax,
+            dropout=cfg.q_dropout,
+            **common,
+        )
+        discount = cfg.resolved_discount
+        self.planner = TdMpc2Planner(
+            world,
+            prior,
+            q_ensemble,
+            horizon=cfg.horizon,
+            discount=discount,
+            num_samples=cfg.num_samples,
+            num_elites=cfg.num_elites,
+            num_pi_trajs=cfg.num_pi_trajs,
+            iterations=cfg.iterations,
+            min_std=cfg.min_std,
+            max_std=cfg.max_std,
+            temperature=cfg.temperature,
+        )
+        self.policy = self.planner  # in training mode: exploration noise, as ours explores
+        self.loss = TdMpc2Loss(
+            world,
+            prior,
+            q_ensemble,
+            horizon=cfg.horizon,
+            discount=discount,
+            rho=cfg.rho,
+            consistency_coef=cfg.consistency_coef,
+            reward_coef=cfg.reward_coef,
+            value_coef=cfg.value_coef,
+            entropy_coef=cfg.entropy_coef,
+            scale_tau=cfg.scale_tau,
+        )
+        # the optimisers torchrl's TD-MPC2 trainer builds (trainers/algorithms/configs/trainers.py)
+        optimizer_model = torch.optim.Adam(
+            [
+                {"params": list(world.encoder.parameters()), "lr": cfg.lr * cfg.enc_lr_scale},
+                {
+                    "params": [
+                        *world.dynamics.parameters(),
+                        *world.reward_head.parameters(),
+                        *q_ensemble.q_params.parameters(),
+                    ],
+                    "lr": cfg.lr,
+                },
+            ],
+            lr=cfg.lr,
+        )
+        optimizer_actor = torch.optim.Adam(prior.parameters(), lr=cfg.lr, eps=cfg.pi_eps)
+        self.stepper = TdMpc2OptimizationStepper(self.loss, optimizer_model, optimizer_actor, target_tau=cfg.tau)
+        # what the stepper reads from its Trainer (clip_grad_norm=True, clip_norm=20: the trainer defaults)
+        self.trainer = SimpleNamespace(
+            loss_module=self.loss, clip_grad_norm=True, clip_norm=cfg.grad_clip_norm, target_net_updater=None
+        )
+        self.sequence_length, self.replay_keys = cfg.horizon, ()
+        self.primer = self.planner.make_tensordict_primer().to(device)
+        self.device, self.batch_size = device, batch_size
+        modules = (world, prior, q_ensemble)
+        self.num_parameters = sum(p.numel() for m in modules for p in m.parameters() if p.requires_grad)
 
-
-def torchrl_port(cfg: TdMpc2Config, device: str):
-    from torchrl.modules import TdMpc2Planner
-    from torchrl.objectives import TdMpc2Loss
-    from torchrl.trainers.algorithms.configs.modules import (
-        _make_tdmpc2_policy_prior,
-        _make_tdmpc2_q_ensemble,
-        _make_tdmpc2_world_model,
-    )
-
-    world = _make_tdmpc2_world_model(
-        observation_dim=OBS_DIM,
-        action_dim=ACTION_DIM,
-        latent_dim=cfg.latent_dim,
-        encoder_dim=cfg.enc_dim,
-        encoder_depth=cfg.enc_layers - 1,
-        mlp_dim=cfg.mlp_dim,
-        device=device,
-    )
-    prior = _make_tdmpc2_policy_prior(
-        latent_dim=cfg.latent_dim, action_dim=ACTION_DIM, mlp_dim=cfg.mlp_dim, device=device
-    )
-    q_ens = _make_tdmpc2_q_ensemble(
-        latent_dim=cfg.latent_dim, action_dim=ACTION_DIM, mlp_dim=cfg.mlp_dim, num_q=cfg.num_q, device=device
-    )
-    planner = TdMpc2Planner(
-        world,
-        prior,
-        q_ens,
-        horizon=cfg.horizon,
-        num_samples=cfg.num_samples,
-        num_elites=cfg.num_elites,
-        num_pi_trajs=cfg.num_pi_trajs,
-        iterations=cfg.iterations,
-    )
-    loss = TdMpc2Loss(world, prior, q_ens, horizon=cfg.horizon)
-    model_params = [*world.parameters(), *q_ens.q_params.values(True, True)]
-    optim_model = torch.optim.Adam(model_params, lr=cfg.lr)
-    optim_pi = torch.optim.Adam(prior.parameters(), lr=cfg.lr, eps=1e-5)
-
-    def plan(num_envs):
+    def acting_input(self, num_envs: int) -> TensorDict:
         td = TensorDict(
             {
-                "observation": torch.randn(num_envs, OBS_DIM, device=device),
-                "is_init": torch.zeros(num_envs, 1, dtype=torch.bool, device=device),
+                "observation": torch.randn(num_envs, OBS_DIM),
+                "is_init": torch.zeros(num_envs, 1, dtype=torch.bool),
             },
             [num_envs],
-        )
-        return lambda: planner(td)
+        ).to(self.device)
+        return td.update(self.primer.primers.zero((num_envs,)).to(self.device))
 
-    h = cfg.horizon
-    batch = TensorDict(
-        {
-            "observation": torch.randn(256, h, OBS_DIM),
-            "action": torch.rand(256, h, ACTION_DIM) * 2 - 1,
-            "next": {
-                "observation": torch.randn(256, h, OBS_DIM),
-                "reward": torch.randn(256, h, 1) * 0.01,
-                "terminated": torch.zeros(256, h, 1, dtype=torch.bool),
-            },
-        },
-        [256, h],
-    ).to(device)
+    def update_batch(self) -> TensorDict:
+        return random_sequences(self.batch_size, self.sequence_length, self.device, multitask=False)
 
-    def update():
-        model_loss, meta = loss.model_loss(batch)
-        optim_model.zero_grad()
-        model_loss.backward()
-        torch.nn.utils.clip_grad_norm_(model_params, 20.0)
-        optim_model.step()
-        actor_loss, _ = loss.actor_loss_from_latents(meta["actor_latents"])
-        optim_pi.zero_grad()
-        actor_loss.backward()
-        optim_pi.step()
-        q_ens.soft_update_target(0.01)
+    def update(self, batch: TensorDict) -> None:
+        self.stepper.step(self.trainer, batch.to(self.device))
 
-    return plan, update
+
+def planning(frameworks, args, device) -> dict:
+    """Seconds per acting call for every E, the frameworks in turn at each E (side by side); torchrl's
+    above --torchrl-max-envs extrapolated linearly from its largest measured E."""
+    out = {f.name: {} for f in frameworks}
+    for num_envs in sorted(args.num_envs):
+        for framework in frameworks:
+            measured = out[framework.name]
+            if framework.name == "torchrl" and num_envs > args.torchrl_max_envs:
+                largest = max((e for e in measured if not measured[e]["extrapolated"]), default=None)
+                if largest is None:
+                    raise ValueError(f"--torchrl-max-envs {args.torchrl_max_envs} is below every --num-envs")
+                seconds = measured[largest]["seconds"] * num_envs / largest  # its loop over environments
+                measured[num_envs] = {"seconds": seconds, "extrapolated": True}
+                continue
+            td = framework.acting_input(num_envs)
+            first, seconds = timed(lambda f=framework, td=td: f.policy(td), args.repeats, framework.warmup, device)
+            measured[num_envs] = {"seconds": seconds, "first_call_s": first, "extrapolated": False}
+    return out
+
+
+def make_env(num_envs: int, device: torch.device, primers) -> TransformedEnv:
+    config = EnvConfig(patients=("P01",), tasks=tuple(TASK_NAMES))
+    base = ThromboNavEnv(batch_size=[num_envs], device=str(device), config=config, seed=0)
+    return TransformedEnv(base, Compose(InitTracker(), *primers))
+
+
+def training(framework, env: TransformedEnv, args, device: torch.device) -> dict:
+    """Exploration steps/s of collect -> store -> `utd` updates per step, timed over --train-batches."""
+    num_envs = env.batch_size[0]
+    heatup = framework.sequence_length + 1
+    per_batch = num_envs * args.steps_per_collect
+    capacity = num_envs * (heatup + args.steps_per_collect * (args.train_batches + 1) + 1)
+    buffer = make_replay_buffer(capacity, num_envs, framework.sequence_length, framework.batch_size)
+    heatup_collector = Collector(env, RandomPolicy(ACTION_DIM), frames_per_batch=num_envs * heatup, total_frames=-1)
+    buffer.extend(transitions_for_replay(next(iter(heatup_collector)), framework.replay_keys).to("cpu"))
+    heatup_collector.shutdown(close_env=False)  # the env is used again
+    collector = Collector(env, framework.policy, frames_per_batch=per_batch, total_frames=-1)
+    batches = iter(collector)
+    updates_per_batch = max(1, round(per_batch * args.utd))
+    seconds = {"collect": 0.0, "update": 0.0}
+
+    def one_batch() -> None:
+        sync(device)
+        start = time.perf_counter()
+        buffer.extend(transitions_for_replay(next(batches), framework.replay_keys).to("cpu"))
+        sync(device)
+        middle = time.perf_counter()
+        for _ in range(updates_per_batch):
+            framework.update(sample_sequences(buffer, framework.sequence_length))
+        sync(device)
+        seconds["collect"] += middle - start
+        seconds["update"] += time.perf_counter() - middle
+
+    start = time.perf_counter()
+    one_batch()  # first batch: allocation, compilation
+    first = time.perf_counter() - start
+    seconds.update(collect=0.0, update=0.0)
+    for _ in range(args.train_batches):
+        one_batch()
+    collector.shutdown(close_env=False)  # the env is used again
+    total = seconds["collect"] + seconds["update"]
+    steps = args.train_batches * per_batch
+    return {
+        "env_steps_per_s": steps / total,
+        "collect_s_per_batch": seconds["collect"] / args.train_batches,
+        "update_s_per_batch": seconds["update"] / args.train_batches,
+        "updates_per_batch": updates_per_batch,
+        "env_steps_per_batch": per_batch,
+        "first_batch_s": first,
+    }
+
+
+def table(title: str, header: tuple, rows: list[tuple]) -> None:
+    print(f"\n{title}")
+    print(" | ".join(f"{h:>14}" for h in header))
+    for row in rows:
+        print(" | ".join(f"{v:>14}" if isinstance(v, str) else f"{v:>14.4g}" for v in row))
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--num-envs", type=int, nargs="+", default=[1, 4, 16, 64])
-    parser.add_argument("--model-size", default="5M")
     parser.add_argument("--device", default="cpu")
+    parser.add_argument("--model-size", default="5M")
+    parser.add_argument("--num-envs", type=int, nargs="+", default=[1, 4, 16, 64], help="planning: E per call")
+    parser.add_argument("--torchrl-max-envs", type=int, default=256, help="measure torchrl's planner up to this E")
+    parser.add_argument("--train-envs", type=int, nargs="*", default=[4], help="end-to-end training: E (none: skip)")
+    parser.add_argument("--steps-per-collect", type=int, default=2, help="collector steps per env between updates")
+    parser.add_argument("--train-batches", type=int, default=2, help="timed collector batches")
+    parser.add_argument("--utd", type=float, default=1.0, help="updates per exploration step (TD-MPC2: 1)")
+    parser.add_argument("--batch-size", type=int, default=256, help="sub-trajectories per update (TD-MPC2: 256)")
     parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--compile", action="store_true", help="torch.compile our planner")
+    parser.add_argument("--compile", action="store_true", help="also run ours compiled (ours+compile)")
+    parser.add_argument("--compile-mode", default="default", help="e.g. reduce-overhead (CUDA graphs)")
+    parser.add_argument("--frameworks", nargs="+", default=["ours", "torchrl"], choices=FRAMEWORKS)
+    parser.add_argument("--threads", type=int, default=None, help="torch CPU threads (1 on a shared CPU)")
+    parser.add_argument(
+        "--ours-set",
+        nargs="*",
+        default=[],
+        metavar="KEY=VALUE",
+        help="TdMpc2Config overrides for ours, e.g. burn_in=0 task_dim=0 episodic=false (torchrl's feature set)",
+    )
+    parser.add_argument("--measure", nargs="+", default=list(MEASURES), choices=MEASURES, help="what to measure")
+    parser.add_argument("--tf32", action="store_true", help="TF32 matmuls on CUDA (float32 matmul precision 'high')")
     parser.add_argument("--json", default=None)
     args = parser.parse_args()
-    cfg = TdMpc2Config(model_size=args.model_size, compile=args.compile)
+    device = torch.device(args.device)
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"--device {args.device}: CUDA is not available on this machine")
+    if args.steps_per_collect < 2:  # torchrl 0.15's 2-D storage mis-writes [E, 1] batches
+        raise ValueError(f"--steps-per-collect {args.steps_per_collect} is invalid; must be >= 2")
+    if args.threads is not None:
+        torch.set_num_threads(args.threads)
+    if args.tf32:
+        torch.set_float32_matmul_precision("high")
+    names = list(dict.fromkeys([*args.frameworks, *(["ours+compile"] if args.compile else [])]))
+    names.sort(key=FRAMEWORKS.index)
+    # one static-shape graph per E and mode: allow more than dynamo's default of 8
+    torch._dynamo.config.recompile_limit = torch._dynamo.config.accumulated_recompile_limit = 256
+    ours_set = {}
+    for item in args.ours_set:
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise ValueError(f"--ours-set {item!r} is invalid; must be KEY=VALUE")
+        ours_set[key] = yaml.safe_load(value)
+    cfg = TdMpc2Config.from_dict({"model_size": args.model_size, **ours_set})
+    compiled_cfg = TdMpc2Config.from_dict({**cfg.to_dict(), "compile": True, "compile_mode": args.compile_mode})
+    frameworks = [
+        TorchRLPort(cfg, device, args.batch_size)
+        if name == "torchrl"
+        else Ours(compiled_cfg if name == "ours+compile" else cfg, device, args.batch_size)
+        for name in names
+    ]
+    import torchrl
+
     results = {
-        "device": args.device,
-        "model_size": args.model_size,
-        "planning_s": {},
-        "updates_per_s": {},
-        "train_env_steps_per_s": {},
-    }
-    for name, build in (("ours", ours), ("torchrl", torchrl_port)):
-        plan, update = build(cfg, args.device)
-        results["planning_s"][name] = {}
-        for num_envs in args.num_envs:
-            results["planning_s"][name][num_envs] = timed(plan(num_envs), args.repeats)
-        update_s = timed(update, args.repeats)
-        results["updates_per_s"][name] = 1.0 / update_s
-        results["train_env_steps_per_s"][name] = {
-            e: e / (results["planning_s"][name][e] + e * update_s)
-            for e in args.num_envs  # UTD 1, env cost excluded
+        "date": datetime.date.today().isoformat(),
+        "device": torch.cuda.get_device_name(device) if device.type == "cuda" else platform.processor() or "cpu",
+        "torch": torch.__version__,
+        "torchrl": torchrl.__version__,
+        "threads": torch.get_num_threads(),
+        "float32_matmul_precision": torch.get_float32_matmul_precision(),
+        "args": vars(args),
+        "config": {
+            key: getattr(compiled_cfg, key)
+            for key in ("model_size", "horizon", "iterations", "num_samples", "num_elites", "num_pi_trajs")
         }
-    plan_s, steps_s, ups = results["planning_s"], results["train_env_steps_per_s"], results["updates_per_s"]
-    header = ("E", "ours plan s", "torchrl plan s", "ours steps/s", "torchrl steps/s")
-    print(" | ".join(f"{h:>15}" for h in header))
-    for e in args.num_envs:
-        row = (plan_s["ours"][e], plan_s["torchrl"][e], steps_s["ours"][e], steps_s["torchrl"][e])
-        print(f"{e:>15} | " + " | ".join(f"{v:>15.4f}" for v in row))
-    print(f"updates/s (batch 256): ours {ups['ours']:.2f}, torchrl {ups['torchrl']:.2f}")
-    if args.json:
-        atomic_write_text(args.json, json.dumps(results, indent=2))
+        | {"burn_in": cfg.burn_in, "compile_mode": compiled_cfg.compile_mode, "ours_set": ours_set},
+        "parameters": {f.name: f.num_parameters for f in frameworks},
+        "planning": {},
+        "updates": {},
+        "training": {},
+    }
+    save = lambda: args.json and atomic_write_text(args.json, json.dumps(results, indent=2))  # noqa: E731
+    if "planning" in args.measure:
+        results["planning"] = planning(frameworks, args, device)
+        save()  # after each phase, so that a run cut short keeps what it measured
+    if "updates" in args.measure:
+        for framework in frameworks:
+            batch = framework.update_batch()
+            first, seconds = timed(lambda f=framework, b=batch: f.update(b), args.repeats, framework.warmup, device)
+            results["updates"][framework.name] = {
+                "updates_per_s": 1.0 / seconds,
+                "first_call_s": first,
+                "rows_per_sequence": framework.sequence_length,
+            }
+        save()
+    if "training" in args.measure:
+        for num_envs in args.train_envs:
+            env = make_env(num_envs, device, [f.primer for f in frameworks])
+            results["training"][num_envs] = {f.name: training(f, env, args, device) for f in frameworks}
+            env.close()
+            save()
+    report(results, names, args)
+
+
+def report(results: dict, names: list[str], args) -> None:
+    """Tables of what was measured; the speed-ups are ratios measured in this run."""
+    pairs = [(a, "torchrl") for a in ("ours", "ours+compile") if a in names and "torchrl" in names]
+    pairs += [("ours+compile", "ours")] if {"ours", "ours+compile"} <= set(names) else []
+    speedups = [f"{a} vs {b}" for a, b in pairs]
+    plan = results["planning"]
+    if plan:
+        rows = []
+        for e in sorted(args.num_envs):
+            cells = [plan[n][e]["seconds"] for n in names]
+            ratios = [
+                f"{plan[b][e]['seconds'] / plan[a][e]['seconds']:.3g}x"
+                + ("*" if plan[a][e]["extrapolated"] or plan[b][e]["extrapolated"] else "")
+                for a, b in pairs
+            ]
+            rows.append((e, *cells, *ratios))
+        title = f"planning latency, s per call for E envs ({args.device}; speed-ups: latency ratios; * extrapolated)"
+        table(title, ("E", *names, *speedups), rows)
+    ups = results["updates"]
+    if ups:
+        ratios = [f"{ups[a]['updates_per_s'] / ups[b]['updates_per_s']:.3g}x" for a, b in pairs]
+        table(
+            f"updates/s (batch {args.batch_size})",
+            (*names, *speedups),
+            [(*(ups[n]["updates_per_s"] for n in names), *ratios)],
+        )
+    rows = []
+    for e, per in results["training"].items():
+        steps = {n: per[n]["env_steps_per_s"] for n in names}
+        rows.append((e, *steps.values(), *(f"{steps[a] / steps[b]:.3g}x" for a, b in pairs)))
+    if rows:
+        table(f"end-to-end training env steps/s (UTD {args.utd})", ("E", *names, *speedups), rows)
+    print(f"\ntrainable parameters: {results['parameters']}")
 
 
 if __name__ == "__main__":

@@ -36,6 +36,12 @@ def _cat(*parts: torch.Tensor | None) -> torch.Tensor:
     return torch.cat([p for p in parts if p is not None], dim=-1)
 
 
+def _take(x: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
+    """x[index] along dim 0, written as a gather: inductor's rewrite of randperm()[:k]-indexing
+    fails on the plain form (torch 2.13)."""
+    return x.gather(0, index.reshape(-1, *([1] * (x.dim() - 1))).expand(index.shape[0], *x.shape[1:]))
+
+
 class WorldModel(nn.Module):
     """TD-MPC2's networks for `obs_dim` observations, `action_dim` actions and `num_tasks` tasks."""
 
@@ -180,18 +186,23 @@ class WorldModel(nn.Module):
         action: torch.Tensor,
         task_vec: torch.Tensor | None,
         source: str = "online",
+        heads: torch.Tensor | None = None,
     ) -> torch.Tensor:
-        """Logits [num_q, ..., num_bins] of every Q-head; source is "online", "detached" or "target"."""
+        """Logits [K, ..., num_bins] of every Q-head, or of the `heads` given (indices [K]);
+        source is "online", "detached" (online weights, no gradient to them) or "target"."""
+        if source not in ("online", "detached", "target"):
+            raise ValueError(f"Q source must be 'online', 'detached' or 'target', got {source!r}")
+        net = self.target_q_ensemble if source == "target" else self.q_ensemble
         x = _cat(z, action, task_vec)
-        x = x.unsqueeze(0).expand(self.cfg.num_q, *x.shape)
-        if source == "online":
-            return self.q_ensemble(x)
-        if source == "target":
-            return self.target_q_ensemble(x)
+        x = x.unsqueeze(0).expand(self.cfg.num_q if heads is None else heads.shape[0], *x.shape)
+        if heads is None and source != "detached":
+            return net(x)
+        params = dict(net.named_parameters())  # every ensemble parameter is [num_q, ...]
+        if heads is not None:
+            params = {name: _take(p, heads) for name, p in params.items()}
         if source == "detached":
-            params = {name: p.detach() for name, p in self.q_ensemble.named_parameters()}
-            return functional_call(self.q_ensemble, params, (x,))
-        raise ValueError(f"Q source must be 'online', 'detached' or 'target', got {source!r}")
+            params = {name: p.detach() for name, p in params.items()}
+        return functional_call(net, params, (x,))
 
     def q_value(
         self,
@@ -201,13 +212,19 @@ class WorldModel(nn.Module):
         reduction: str = "avg",
         source: str = "online",
     ) -> torch.Tensor:
-        """Two random heads decoded to values [..., 1], reduced by "min" (TD targets) or "avg"."""
+        """Two random heads decoded to values [..., 1], reduced by "min" (TD targets) or "avg".
+
+        Without active dropout only those two heads run (the planner, TD targets), which is the
+        same value for 2/num_q of the work; with it every head runs, as the official code does.
+        """
         cfg = self.cfg
-        logits = self.q_logits(z, action, task_vec, source)
-        pair = torch.randperm(cfg.num_q, device=logits.device)[:2]
-        # gather, not logits[pair]: inductor's randperm-index rewrite fails on that pattern (torch 2.13)
-        index = pair.reshape(2, *([1] * (logits.dim() - 1))).expand(2, *logits.shape[1:])
-        values = two_hot_inv(logits.gather(0, index), cfg.vmin, cfg.vmax, cfg.num_bins)
+        if source != "target" and self.q_ensemble.training and cfg.q_dropout > 0:
+            logits = self.q_logits(z, action, task_vec, source)
+            logits = _take(logits, torch.randperm(cfg.num_q, device=logits.device)[:2])
+        else:
+            pair = torch.randperm(cfg.num_q, device=z.device)[:2]
+            logits = self.q_logits(z, action, task_vec, source, heads=pair)
+        values = two_hot_inv(logits, cfg.vmin, cfg.vmax, cfg.num_bins)
         if reduction == "min":
             return values.min(0).values
         if reduction == "avg":

@@ -6,6 +6,7 @@ from tensordict import TensorDict
 
 from algos.tdmpc2.agent import TdMpc2Agent
 from algos.tdmpc2.config import TdMpc2Config
+from algos.tdmpc2.math import two_hot_inv
 from algos.tdmpc2.world_model import WorldModel
 
 OBS, ACT, TASKS = 30, 4, 5
@@ -86,6 +87,27 @@ def test_multi_task_forward_shapes_and_task_embedding_norm():
     # a different task changes the prediction (the embedding reaches the heads)
     other = model.task_vector((task + 1) % TASKS)
     assert not torch.allclose(model.next(z, action, task_vec), model.next(z, action, other))
+
+
+def test_q_value_of_two_sampled_heads_equals_the_full_ensemble_read():
+    """Without dropout q_value runs only its two random heads: the same values as all heads, then two."""
+    model = WorldModel(tiny_config(num_q=5), OBS, ACT, TASKS).eval()
+    with torch.no_grad():
+        for p in (*model.q_ensemble.parameters(), *model.target_q_ensemble.parameters()):
+            p.normal_(std=0.3)  # the output layers start at zero
+    z, action = torch.randn(7, model.cfg.latent_dim), torch.rand(7, ACT) * 2 - 1
+    task_vec = model.task_vector(torch.arange(7) % TASKS)
+    cfg = model.cfg
+    for source in ("online", "target", "detached"):
+        for reduction in ("min", "avg"):
+            torch.manual_seed(3)
+            got = model.q_value(z, action, task_vec, reduction, source)
+            torch.manual_seed(3)
+            pair = torch.randperm(cfg.num_q)[:2]
+            values = two_hot_inv(model.q_logits(z, action, task_vec, source)[pair], cfg.vmin, cfg.vmax, cfg.num_bins)
+            expected = values.min(0).values if reduction == "min" else values.mean(0)
+            err = (got - expected).abs().max().item()
+            assert err < 1e-6, f"{source}/{reduction}: two-head value differs from the full read by {err}"
 
 
 def test_action_mask_zeroes_dims_and_scales_entropy():
