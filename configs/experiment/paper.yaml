@@ -11,11 +11,8 @@ env:
   options:
     max_steps: 200
     augment: true
-algo_overrides:  # the loop's schedule per algorithm (sac: stEVE's, in configs/algo/sac.yaml)
-  tdmpc2:
-    heatup_steps: 1000      # TD-MPC2: seed_steps = max(1000, 5 * episode_length)
-    updates_per_step: 1.0   # TD-MPC2: one update per environment step
-    batch_size: 256
+# The loop's schedule per algorithm is the algorithms' own (configs/algo/sac.yaml: stEVE's;
+# configs/algo/tdmpc2.yaml: TD-MPC2's seed steps, one update per step, batch 256).
 training:
   total_steps: 10000000
   eval_every_steps: 250000
