@@ -413,8 +413,11 @@ def train(cfg: dict[str, Any]) -> dict[str, Any]:
                             "train/heatup": float(explore.heatup),
                         }
                     )
-                    for name in update_scalars[0] if update_scalars else {}:
-                        scalars[f"update/{name}"] = float(np.mean([u[name] for u in update_scalars]))
+                    if update_scalars:  # one host sync per log: agents return their scalars as device tensors
+                        names = list(update_scalars[0])
+                        rows = [torch.stack([torch.as_tensor(u[n]).float() for n in names]) for u in update_scalars]
+                        means = torch.stack(rows).mean(0).tolist()
+                        scalars.update(zip((f"update/{n}" for n in names), means, strict=True))
                     update_scalars.clear()
                     counters.next_log_step = counters.env_steps + settings.log_every_steps
                     tick_time, tick_steps, tick_updates = now, counters.env_steps, counters.updates
