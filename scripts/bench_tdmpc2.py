@@ -56,6 +56,7 @@ from envs.thrombonav_env import ACTION_DIM, NUM_TASKS, OBS_DIM, ThromboNavEnv  #
 
 FRAMEWORKS = ("ours", "ours+compile", "torchrl")
 MEASURES = ("planning", "updates", "training")
+PAPER_STEPS = 5e5  # exploration steps of the paper's TD-MPC2 run (25 h)
 
 
 def sync(device: torch.device) -> None:
@@ -454,9 +455,14 @@ def report(results: dict, names: list[str], args) -> None:
     rows = []
     for e, per in results["training"].items():
         steps = {n: per[n]["env_steps_per_s"] for n in names}
-        rows.append((e, *steps.values(), *(f"{steps[a] / steps[b]:.3g}x" for a, b in pairs)))
+        hours = [f"{PAPER_STEPS / steps[n] / 3600:.3g} h" for n in names]
+        rows.append((e, *steps.values(), *(f"{steps[a] / steps[b]:.3g}x" for a, b in pairs), *hours))
     if rows:
-        table(f"end-to-end training env steps/s (UTD {args.utd})", ("E", *names, *speedups), rows)
+        title = (
+            f"end-to-end training env steps/s (UTD {args.utd}); last columns: wall time {PAPER_STEPS:.0e} steps "
+            "would take at that rate (extrapolated; the paper's TD-MPC2 took 25 h)"
+        )
+        table(title, ("E", *names, *speedups, *(f"{n} 5e5" for n in names)), rows)
     print(f"\ntrainable parameters: {results['parameters']}")
 
 

@@ -67,6 +67,7 @@ class TdMpc2Agent(Agent):
             min_std=cfg.min_std,
             max_std=cfg.max_std,
             temperature=cfg.temperature,
+            max_envs=cfg.max_plan_envs,
         )
         self.to(device)
         self.model_optimizer = torch.optim.Adam(

@@ -75,6 +75,7 @@ class TdMpc2Config:
     min_std: float = 0.05
     max_std: float = 2.0
     temperature: float = 0.5
+    max_plan_envs: int = 1024  # environments planned in one batch; more are planned in groups (GPU memory)
     # --- speed (algos/compiling.py)
     compile: bool = False  # compile the update's loss and the acting step (worth it on CUDA; slow to build on CPU)
     compile_mode: str = "default"  # inductor mode; "reduce-overhead" adds CUDA graphs
@@ -136,6 +137,7 @@ class TdMpc2Config:
             ),
             ("max_std", 0 < self.min_std <= self.max_std, "0 < min_std <= max_std"),
             ("temperature", self.temperature > 0 and math.isfinite(self.temperature), "finite and > 0"),
+            ("max_plan_envs", self.max_plan_envs >= 1, ">= 1"),
         ]
         for key, ok, valid in checks:
             if not ok:

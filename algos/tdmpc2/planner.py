@@ -38,6 +38,7 @@ class MPPIPlanner(nn.Module):
         min_std: float = 0.05,
         max_std: float = 2.0,
         temperature: float = 0.5,
+        max_envs: int = 1024,
     ) -> None:
         super().__init__()
         checks = [
@@ -48,6 +49,7 @@ class MPPIPlanner(nn.Module):
             ("num_elites", 1 <= num_elites <= num_samples, f"in [1, num_samples={num_samples}]"),
             ("min_std", 0 < min_std <= max_std, f"in (0, max_std={max_std}]"),
             ("temperature", temperature > 0, "> 0"),
+            ("max_envs", max_envs >= 1, ">= 1"),
         ]
         for name, ok, valid in checks:
             if not ok:
@@ -56,6 +58,7 @@ class MPPIPlanner(nn.Module):
         self.action_dim, self.horizon, self.iterations = action_dim, horizon, iterations
         self.num_samples, self.num_elites, self.num_pi_trajs = num_samples, num_elites, num_pi_trajs
         self.min_std, self.max_std, self.temperature = min_std, max_std, temperature
+        self.max_envs = max_envs
 
     @torch.no_grad()
     def forward(
@@ -73,8 +76,18 @@ class MPPIPlanner(nn.Module):
         Args: task vectors [E, T] or None, action masks [E, A] of 0/1, discounts [E, 1], the previous
         step's means [E, H, A], episode-start flags [E] (no warm start there), and whether to explore.
         Returns (action [E, A], fitted mean [E, H, A] to carry to the next step).
+        More than `max_envs` environments are planned in groups of `max_envs` (environments are
+        independent), which bounds the memory of the E x num_samples imagined rollouts.
         """
-        return self._plan(z, task_vec, action_mask, discount, prev_mean, is_init.reshape(-1).bool(), explore)
+        inputs = (z, task_vec, action_mask, discount, prev_mean, is_init.reshape(-1).bool())
+        num_envs = z.shape[0]
+        if num_envs <= self.max_envs:
+            return self._plan(*inputs, explore)
+        groups = [
+            self._plan(*(None if x is None else x[start : start + self.max_envs] for x in inputs), explore)
+            for start in range(0, num_envs, self.max_envs)
+        ]
+        return tuple(torch.cat(parts, dim=0) for parts in zip(*groups, strict=True))
 
     def _repeat(self, x: torch.Tensor | None, times: int) -> torch.Tensor | None:
         """[E, ...] -> [E * times, ...], each environment's row repeated `times` times in a block."""

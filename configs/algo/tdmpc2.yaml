@@ -60,6 +60,7 @@ agent:
   min_std: 0.05
   max_std: 2.0
   temperature: 0.5
+  max_plan_envs: 1024     # environments per batched planner call; more are planned in groups (GPU memory)
   # speed (algos/compiling.py): compile the update's loss and the acting step (planner) as graphs
   compile: false          # worth it on CUDA; inductor needs minutes to build on CPU
   compile_mode: default   # default | reduce-overhead (CUDA graphs) | max-autotune | max-autotune-no-cudagraphs

@@ -89,6 +89,12 @@ def test_finds_analytic_optimum_for_every_environment_at_once():
     assert action_err < 0.15, f"executed action off the optimum by {action_err:.4f} (tolerance 0.15)"
     # one model call per imagined step for all 16 x 512 samples: batched, no loop over environments
     assert model.calls == 20 * HORIZON, f"{model.calls} reward calls, expected {20 * HORIZON}"
+    # in groups of at most 6 environments (memory bound): 3 groups, the same optimum
+    planner.max_envs, model.calls = 6, 0
+    action, mean = plan(planner, z0, gamma)
+    mean_err = (mean - optimum).abs().max().item()
+    assert mean_err < 0.03, f"grouped planning: mean off the optimum by {mean_err:.4f} (tolerance 0.03)"
+    assert model.calls == 3 * 20 * HORIZON, f"{model.calls} reward calls in 3 groups, expected {3 * 20 * HORIZON}"
 
 
 def test_default_settings_improve_on_the_prior():
