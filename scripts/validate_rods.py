@@ -3,9 +3,9 @@
     python scripts/validate_rods.py [--json PATH] [--device cpu] [--with-convergence]
 
 Cases: analytic beams and the elastica (`kernels/reference_cases.py`), channels and friction
-against vessel walls (`envs/rod_validation.py`), and the PyElastica cross-check
-(`kernels/elastica_crosscheck.py`). `--json` writes a list of {"case", "error", "tolerance",
-"passed"}. The exit code is non-zero if any case fails.
+against vessel walls (`envs/rod_validation.py`), and the cross-checks against PyElastica
+(`kernels/elastica_crosscheck.py`) and Newton's rods (`kernels/newton_crosscheck.py`). `--json`
+writes a list of {"case", "error", "tolerance", "passed"}. The exit code is non-zero if any case fails.
 """
 
 import argparse
@@ -25,14 +25,16 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--json", type=Path)
     parser.add_argument("--device", default="cpu")
-    parser.add_argument("--skip-crosscheck", action="store_true", help="skip the (slow) PyElastica cases")
+    parser.add_argument("--skip-crosscheck", action="store_true", help="skip the (slow) PyElastica and Newton cases")
     args = parser.parse_args()
     set_device(args.device)
     cases = {**BEAM_CASES, **WALL_CASES}
     if not args.skip_crosscheck:
         from kernels.elastica_crosscheck import CROSSCHECK_CASES
+        from kernels.newton_crosscheck import newton_crosscheck
 
         cases.update({f"pyelastica_{k}": v for k, v in CROSSCHECK_CASES.items()})
+        cases["newton_cantilever_tip_load"] = newton_crosscheck
     rows = []
     print(f"{'case':40s} {'error':>10s} {'tolerance':>10s}  result    seconds")
     for name, case in cases.items():

@@ -1,4 +1,5 @@
-"""Rod solver against PyElastica on static tip loads (`kernels/elastica_crosscheck.py`), one test per case.
+"""Rod solver against independent rod solvers on static tip loads, one test per case: PyElastica
+(`kernels/elastica_crosscheck.py`) and Newton's rods (`kernels/newton_crosscheck.py`).
 
 PyElastica is a dev dependency: if it is missing the tests fail (not skip), saying how to install it.
 """
@@ -38,5 +39,24 @@ def test_crosscheck_case(pyelastica, name):
     result = CROSSCHECK_CASES[name]()
     assert result.passed, (
         f"{name}: |tip_ours - tip_pyelastica| / L = {result.error:.4g} > tolerance {result.tolerance:g} "
+        f"({result.detail})"
+    )
+
+
+def test_newton_crosscheck():
+    """Our large-deflection cantilever against Newton's rod (`kernels/newton_crosscheck.py`), within 2% of L.
+
+    Newton is a core dependency, so a missing Newton fails the test. From an empty Warp cache this test
+    compiles Newton's VBD kernels (18.5 s on a quiet 2-core CPU; 35 s for the whole test, 12 s warm).
+    """
+    from kernels.newton_crosscheck import newton_crosscheck, require_newton
+
+    try:
+        require_newton()
+    except ImportError as exc:
+        pytest.fail(str(exc), pytrace=False)
+    result = newton_crosscheck()
+    assert result.passed, (
+        f"{result.case}: |tip_ours - tip_newton| / L = {result.error:.4g} > tolerance {result.tolerance:g} "
         f"({result.detail})"
     )
