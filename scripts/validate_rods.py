@@ -1,6 +1,6 @@
 """Run every rod reference case and print a table (the README shows it).
 
-    python scripts/validate_rods.py [--json PATH] [--device cpu] [--with-convergence]
+    python scripts/validate_rods.py [--json PATH] [--device cpu] [--skip-crosscheck]
 
 Cases: analytic beams and the elastica (`kernels/reference_cases.py`), channels and friction
 against vessel walls (`envs/rod_validation.py`), and the cross-checks against PyElastica
