@@ -52,11 +52,6 @@ class RunningScale(nn.Module):
         return x / self.value
 
 
-def masked_mean(value: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-    """Mean of `value` [B] over entries where `mask` [B] is 1."""
-    return (value * mask).sum() / mask.sum().clamp_min(1.0)
-
-
 class TdMpc2Loss(LossModule):
     """Loss terms for a [B, burn_in + horizon] batch of sub-trajectories.
 
@@ -160,45 +155,50 @@ class TdMpc2Loss(LossModule):
         rows, window, next_window, valid = self._window(batch)
         num_samples = rows.shape[0]
         task = self._gather(batch["task_index"].reshape(num_samples, -1), rows)[:, 0].long()
-        action = self._gather(batch["action"], rows)
+        action = self._gather(batch["action"], rows)  # [B, H, A]
         reward = self._gather(batch["next", "reward"].reshape(num_samples, -1, 1), rows)
         terminated = self._gather(batch["next", "terminated"].reshape(num_samples, -1, 1), rows).float()
         task_vec = model.task_vector(task)
-        discount = self.discounts[task].unsqueeze(-1)  # [B, 1]
+        per_step = lambda x: None if x is None else x.unsqueeze(1).expand(-1, horizon, -1)  # noqa: E731 [B, H, ...]
+        task_steps = per_step(task_vec)
+        discount = self.discounts[task].view(-1, 1, 1)
 
+        # targets for every step at once (one Q-head pair for the whole horizon, as the official code)
         with torch.no_grad():
-            next_z = torch.stack([model.encode(next_window[:, t], task_vec) for t in range(horizon)], 1)
-            td_targets = []
-            for t in range(horizon):
-                next_action = model.pi(next_z[:, t], task_vec, model.action_mask(task))[0]
-                next_q = model.q_value(next_z[:, t], next_action, task_vec, reduction="min", source="target")
-                td_targets.append(reward[:, t] + discount * (1 - terminated[:, t]) * next_q)
+            next_z = model.encode(next_window, task_steps)  # [B, H, L]
+            next_action = model.pi(next_z, task_steps, per_step(model.action_mask(task)))[0]
+            next_q = model.q_value(next_z, next_action, task_steps, reduction="min", source="target")
+            td_target = reward + discount * (1 - terminated) * next_q  # [B, H, 1]
 
+        # the latent rollout is sequential; the heads then read all of its steps in one call each
         z = model.encode(window[:, 0], task_vec)
         zs = [z]
-        consistency, reward_loss, value_loss, termination = (window.new_zeros(()) for _ in range(4))
         for t in range(horizon):
-            reward_logits = model.reward_logits(z, action[:, t], task_vec)
-            q_logits = model.q_logits(z, action[:, t], task_vec)  # [K, B, bins]
             z = model.next(z, action[:, t], task_vec)
             zs.append(z)
-            rho, mask = self.rho_weights[t], valid[:, t]
-            consistency = consistency + rho * masked_mean(
-                F.mse_loss(z, next_z[:, t], reduction="none").mean(-1), mask
-            )
-            ce = soft_cross_entropy(reward_logits, reward[:, t], cfg.vmin, cfg.vmax, cfg.num_bins)
-            reward_loss = reward_loss + rho * masked_mean(ce.squeeze(-1), mask)
-            target = td_targets[t].unsqueeze(0).expand(q_logits.shape[0], -1, -1)
-            ce = soft_cross_entropy(q_logits, target, cfg.vmin, cfg.vmax, cfg.num_bins).squeeze(-1).mean(0)
-            value_loss = value_loss + rho * masked_mean(ce, mask)
-            if model.termination_head is not None:
-                logit = model.termination_logit(z, task_vec).squeeze(-1)
-                bce = F.binary_cross_entropy_with_logits(logit, terminated[:, t, 0], reduction="none")
-                termination = termination + masked_mean(bce, mask)
-        consistency, reward_loss, value_loss, termination = (
-            x / horizon for x in (consistency, reward_loss, value_loss, termination)
-        )
-        pi_loss, pi_info = self._policy_loss(torch.stack(zs, 1).detach(), task, valid)
+        zs = torch.stack(zs, 1)  # [B, H + 1, L]
+        reward_logits = model.reward_logits(zs[:, :-1], action, task_steps)
+        q_logits = model.q_logits(zs[:, :-1], action, task_steps)  # [K, B, H, bins]
+
+        steps = valid.sum(0).clamp_min(1.0)  # valid transitions per step
+
+        def step_mean(per_transition: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
+            """sum_t weight_t * (masked mean over the batch at step t) / horizon, of [B, H] values."""
+            return ((per_transition * valid).sum(0) / steps * weights).sum() / horizon
+
+        rho = self.rho_weights[:horizon]
+        consistency = step_mean(F.mse_loss(zs[:, 1:], next_z, reduction="none").mean(-1), rho)
+        reward_ce = soft_cross_entropy(reward_logits, reward, cfg.vmin, cfg.vmax, cfg.num_bins).squeeze(-1)
+        reward_loss = step_mean(reward_ce, rho)
+        target = td_target.unsqueeze(0).expand(q_logits.shape[0], -1, -1, -1)
+        value_ce = soft_cross_entropy(q_logits, target, cfg.vmin, cfg.vmax, cfg.num_bins).squeeze(-1).mean(0)
+        value_loss = step_mean(value_ce, rho)
+        termination = window.new_zeros(())
+        if model.termination_head is not None:  # unweighted over the horizon, as the official code
+            logit = model.termination_logit(zs[:, 1:], task_steps).squeeze(-1)
+            bce = F.binary_cross_entropy_with_logits(logit, terminated.squeeze(-1), reduction="none")
+            termination = step_mean(bce, torch.ones_like(rho))
+        pi_loss, pi_info = self._policy_loss(zs.detach(), task, valid)
         return TensorDict(
             {
                 "loss_consistency": cfg.consistency_coef * consistency,
@@ -210,7 +210,7 @@ class TdMpc2Loss(LossModule):
                 "reward_ce": reward_loss.detach(),
                 "value_ce": value_loss.detach(),
                 "termination_bce": termination.detach(),
-                "td_target_mean": torch.stack(td_targets, 1).mean().detach(),
+                "td_target_mean": td_target.mean().detach(),
                 **pi_info,
             },
             batch_size=[],
