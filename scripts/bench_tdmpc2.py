@@ -21,8 +21,10 @@ Every timing synchronises CUDA before reading the clock. The first calls (alloca
 CUDA-graph recording) are excluded and reported apart as `first_call_s`. Prints tables; --json
 writes every number. Nothing here is asserted by tests.
 
-    python scripts/bench_tdmpc2.py --device cpu --num-envs 1 4 16 --train-envs 4 --json out.json
-    python scripts/bench_tdmpc2.py --device cuda --compile --num-envs 1 16 256 1024 4096
+    python scripts/bench_tdmpc2.py --device cpu --threads 1 --num-envs 1 4 16 --train-envs 4 --compile
+    python scripts/bench_tdmpc2.py --device cuda --num-envs 1 16 256 1024 4096 --train-envs 16 256
+    python scripts/bench_tdmpc2.py ... --ours-set burn_in=0 task_dim=0 episodic=false   # torchrl's features
+(--measure picks planning / updates / training; --tf32 allows TF32 matmuls on CUDA for both.)
 """
 
 from __future__ import annotations
@@ -205,7 +207,7 @@ class TorchRLPort:
             value_coef=cfg.value_coef,
             entropy_coef=cfg.entropy_coef,
             scale_tau=cfg.scale_tau,
-        )
+        ).to(device)  # its discount and running-scale buffers
         # the optimisers torchrl's TD-MPC2 trainer builds (trainers/algorithms/configs/trainers.py)
         optimizer_model = torch.optim.Adam(
             [
