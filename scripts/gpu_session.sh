@@ -3,7 +3,9 @@
 # the two-call unpack recipe in ../shared/device/README.md (packages in /tmp/site):
 #
 #   bash scripts/gpu_session.sh probe        # self-check + small bench + CUDA smoke training (~3 min)
-#   bash scripts/gpu_session.sh bench        # simulator, wrapper, SAC and TD-MPC2 benchmarks (~8 min)
+#   bash scripts/gpu_session.sh bench        # parity, simulator, wrapper, soak, CUDA smoke, SAC throughput (~6 min)
+#   bash scripts/gpu_session.sh bench_tdmpc2 # TD-MPC2 vs torchrl 0.15's port, eager (one 10-min call)
+#   bash scripts/gpu_session.sh bench_compile  # compiled TD-MPC2 and SAC updates (one 10-min call)
 #   bash scripts/gpu_session.sh sac_a1       # single-task SAC on A1, all ten patients (one 10-min call)
 #   bash scripts/gpu_session.sh gpu_short    # the paper's protocol, short profile (one 10-min call)
 #
@@ -20,7 +22,7 @@ keep_run() {  # copy a run's small artefacts (the device tool brings back a limi
 }
 trap 'tar czf "$OUT/warp_cuda_cache.tgz" .warp_cuda_cache 2>/dev/null' EXIT
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | tee "$OUT/gpu.txt"
-stage=${1:?stage: probe | bench | sac_a1 | gpu_short}
+stage=${1:?stage: probe | bench | bench_tdmpc2 | bench_compile | sac_a1 | gpu_short}
 shift
 case "$stage" in
   probe)
@@ -47,8 +49,18 @@ case "$stage" in
     keep_run smoke_sac
     timeout 90 python3 scripts/bench_train.py --algo sac --device cuda --num-envs 256 1024 --steps 20 --updates 100 \
       --json "$OUT/bench_train_sac.json" 2>&1 | tail -5
-    timeout 60 python3 scripts/bench_tdmpc2.py --device cuda --num-envs 1 16 256 1024 4096 \
-      --json "$OUT/bench_tdmpc2_cuda.json" 2>&1 | tail -12
+    ;;
+  bench_tdmpc2)
+    timeout 560 python3 scripts/bench_tdmpc2.py --device cuda --num-envs 1 16 256 1024 4096 --torchrl-max-envs 64 \
+      --train-envs 16 256 --steps-per-collect 2 --train-batches 2 --repeats 5 \
+      --json "$OUT/bench_tdmpc2_cuda.json" 2>&1 | tail -25
+    ;;
+  bench_compile)
+    timeout 330 python3 scripts/bench_tdmpc2.py --device cuda --frameworks ours --compile --compile-mode reduce-overhead \
+      --num-envs 1 16 256 1024 4096 --train-envs 256 --steps-per-collect 2 --train-batches 2 --repeats 5 \
+      --json "$OUT/bench_tdmpc2_cuda_compile.json" 2>&1 | tail -15
+    timeout 230 python3 scripts/bench_train.py --algo sac --device cuda --num-envs 1024 --steps 20 --updates 100 \
+      --compile --compile-mode reduce-overhead --json "$OUT/bench_train_sac_compile.json" 2>&1 | tail -5
     ;;
   sac_a1)
     timeout 75 python3 scripts/gpu_check.py --device cuda:0 --skip-cases \
@@ -62,7 +74,7 @@ case "$stage" in
     cp -r "$RUNS/gpu_short/report" "$OUT/" 2>/dev/null
     ;;
   *)
-    echo "unknown stage '$stage'; valid: probe, bench, sac_a1, gpu_short" >&2
+    echo "unknown stage '$stage'; valid: probe, bench, bench_tdmpc2, bench_compile, sac_a1, gpu_short" >&2
     exit 2
     ;;
 esac
