@@ -1,5 +1,6 @@
 """The recurrent SAC loss (`algos/sac/loss.py`): embeddings match collection, burn-in, who trains the LSTM."""
 
+import pytest
 import torch
 from tensordict import TensorDict
 
@@ -8,6 +9,15 @@ from algos.sac.loss import LEARN_KEY
 from algos.sac.networks import NetworkSizes
 
 OBS, ACT, TASKS = 30, 4, 5
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    """Small tensors run fastest on one thread (two threads spin against other jobs on the 2 CI cores)."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
 
 
 def make_agent(burn_in=2, horizon=4, encoding="onehot"):
