@@ -9,9 +9,10 @@ Recurrent state carried by the collector, per environment (zeroed by the primer 
 ignored where "is_init" is set): the LSTM hidden and cell state, and the planner's mean over the
 horizon for the warm start.
 
-With `compile: true` (`algos/compiling.py`) the loss (forward and backward) and the whole acting
-step (LSTM step, encoder, batched MPPI or the policy prior) each run as one compiled graph, as the
-official code compiles its update and planner; "reduce-overhead" replays them as CUDA graphs. The
+With `compile: true` (`algos/compiling.py`) the loss (forward and backward), the acting step's
+LSTM step and encoder, and the planner (one graph per group of at most `max_plan_envs`
+environments, shared by every E that fills whole groups) run compiled, as the official code
+compiles its update and planner; "reduce-overhead" replays them as CUDA graphs. The
 optimisers stay eager (foreach Adam). Nothing in the update waits on the GPU: it returns its
 scalars as device tensors, fetched by the training loop when it logs.
 """
@@ -55,7 +56,8 @@ class TdMpc2Agent(Agent):
         self.loss_module = TdMpc2Loss(self.model, cfg, None if discounts is None else torch.tensor(discounts))
         # What update and act call (compiled or not); in __dict__, not submodules: nothing added to state_dict.
         self.__dict__["_loss_fn"] = cfg.compile_options.wrap(self.loss_module.forward)  # distribute() wraps it
-        self.__dict__["_act_fn"] = cfg.compile_options.wrap(self._act)
+        self.__dict__["_embed_fn"] = cfg.compile_options.wrap(self._embed)
+        self.__dict__["_prior_fn"] = cfg.compile_options.wrap(self._prior_action)
         self.planner = MPPIPlanner(
             self.model,
             action_dim,
@@ -68,6 +70,7 @@ class TdMpc2Agent(Agent):
             max_std=cfg.max_std,
             temperature=cfg.temperature,
             max_envs=cfg.max_plan_envs,
+            compile_options=cfg.compile_options,
         )
         self.to(device)
         self.model_optimizer = torch.optim.Adam(
@@ -115,26 +118,27 @@ class TdMpc2Agent(Agent):
         was_training = model.training
         model.eval()  # no dropout while acting
         try:
-            action, hidden, cell, plan_mean = self._act_fn(
-                observation, task_index, is_init, state[0], state[1], plan_mean, bool(explore)
-            )
+            hidden, cell, z, task_vec, mask, discount = self._embed_fn(observation, task_index, is_init, *state)
+            if self.cfg.mpc:
+                action, plan_mean = self.planner(z, task_vec, mask, discount, plan_mean, is_init, bool(explore))
+            else:
+                action = self._prior_fn(z, task_vec, mask, bool(explore))
         finally:
             model.train(was_training)
         return action, (hidden, cell), plan_mean
 
-    def _act(self, observation, task_index, is_init, hidden, cell, plan_mean, explore: bool):
+    def _embed(self, observation, task_index, is_init, hidden, cell):
+        """One LSTM step and the latent, with each environment's task vector, action mask and discount."""
         model = self.model
         hidden, cell = model.embed_step(observation, (hidden, cell), is_init)
         task_vec = model.task_vector(task_index)
         z = model.encode(hidden, task_vec)
-        mask = model.action_mask(task_index)
-        if self.cfg.mpc:
-            discount = self.loss_module.discounts[task_index].unsqueeze(-1)
-            action, plan_mean = self.planner(z, task_vec, mask, discount, plan_mean, is_init, explore)
-        else:
-            sample, mean_action = model.pi(z, task_vec, mask)[:2]
-            action = sample if explore else mean_action
-        return action, hidden, cell, plan_mean
+        discount = self.loss_module.discounts[task_index].unsqueeze(-1)
+        return hidden, cell, z, task_vec, model.action_mask(task_index), discount
+
+    def _prior_action(self, z, task_vec, mask, explore: bool):
+        sample, mean_action = self.model.pi(z, task_vec, mask)[:2]
+        return sample if explore else mean_action
 
     def update(self, batch: TensorDictBase) -> dict[str, torch.Tensor]:
         """One model + policy step on a [B, burn_in + horizon] batch, then the target-Q soft update.

@@ -10,7 +10,7 @@ The mean is warm-started from the previous step's mean shifted by one (zero on a
 
 Everything is [E, N, ...] tensor algebra (one forward of each network per imagined step for all
 E x N samples; no Python loop over environments, no host sync), so `torch.compile` captures it as
-one graph (the agent compiles its whole acting step, `algos/tdmpc2/agent.py`).
+one graph (`compile_options`).
 
 The model only needs `next`, `predict_reward`, `predict_termination` (may return None), `pi` and
 `q_value` with `algos.tdmpc2.world_model.WorldModel`'s signatures, which lets tests plug in a
@@ -21,6 +21,8 @@ from __future__ import annotations
 
 import torch
 from torch import nn
+
+from algos.compiling import CompileOptions
 
 
 class MPPIPlanner(nn.Module):
@@ -39,6 +41,7 @@ class MPPIPlanner(nn.Module):
         max_std: float = 2.0,
         temperature: float = 0.5,
         max_envs: int = 1024,
+        compile_options: CompileOptions | None = None,
     ) -> None:
         super().__init__()
         checks = [
@@ -59,6 +62,7 @@ class MPPIPlanner(nn.Module):
         self.num_samples, self.num_elites, self.num_pi_trajs = num_samples, num_elites, num_pi_trajs
         self.min_std, self.max_std, self.temperature = min_std, max_std, temperature
         self.max_envs = max_envs
+        self._plan_fn = (compile_options or CompileOptions()).wrap(self._plan)  # one graph per group shape
 
     @torch.no_grad()
     def forward(
@@ -82,9 +86,9 @@ class MPPIPlanner(nn.Module):
         inputs = (z, task_vec, action_mask, discount, prev_mean, is_init.reshape(-1).bool())
         num_envs = z.shape[0]
         if num_envs <= self.max_envs:
-            return self._plan(*inputs, explore)
+            return self._plan_fn(*inputs, explore)
         groups = [
-            self._plan(*(None if x is None else x[start : start + self.max_envs] for x in inputs), explore)
+            self._plan_fn(*(None if x is None else x[start : start + self.max_envs] for x in inputs), explore)
             for start in range(0, num_envs, self.max_envs)
         ]
         return tuple(torch.cat(parts, dim=0) for parts in zip(*groups, strict=True))

@@ -129,12 +129,14 @@ def check_update(eager, compiled, batch, backend, lr):
 def test_compiled_tdmpc2_update_and_planner_match_eager(backend):
     torch.manual_seed(0)
     eager, compiled = twins(
-        lambda on: TdMpc2Agent(tiny_config(burn_in=1, compile=on, compile_backend=backend), OBS, ACT, TASKS)
+        lambda on: TdMpc2Agent(
+            tiny_config(burn_in=1, max_plan_envs=2, compile=on, compile_backend=backend), OBS, ACT, TASKS
+        )
     )
     check_update(eager, compiled, toy_batch(eager.cfg, num=16), backend, eager.cfg.lr)
     assert compiled.update_count == eager.update_count == 2
 
-    num_envs = 3
+    num_envs = 3  # planned in groups of 2 and 1 (max_plan_envs = 2)
     inputs = (
         torch.randn(num_envs, OBS),
         torch.tensor([0, 2, 4]),
