@@ -51,8 +51,10 @@ class Agent(nn.Module, abc.ABC):
         """
 
     @abc.abstractmethod
-    def update(self, batch: TensorDictBase) -> dict[str, float]:
-        """One optimisation step on a [B, T] batch of sub-trajectories; returns named scalars."""
+    def update(self, batch: TensorDictBase) -> dict[str, torch.Tensor]:
+        """One optimisation step on a [B, T] batch of sub-trajectories; returns named scalars as 0-d
+        tensors on the agent's device, so that updates queue on a GPU without a host sync (the
+        training loop reads them when it logs)."""
 
     def distribute(self, wrap: Callable[[nn.Module], nn.Module]) -> None:
         """Compute `update`'s losses through `wrap(loss module)` from now on.
