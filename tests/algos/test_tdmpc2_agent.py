@@ -11,14 +11,7 @@ from algos.tdmpc2.config import TdMpc2Config
 from envs.config import EnvConfig
 from envs.thrombonav_env import ACTION_DIM, NUM_TASKS, OBS_DIM, ThromboNavEnv
 
-
-@pytest.fixture(autouse=True)
-def one_thread():
-    """Small tensors run fastest on one thread (and do not fight parallel jobs for the 2 CI cores)."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")  # tests/algos/conftest.py
 
 
 def small_config(**kw):

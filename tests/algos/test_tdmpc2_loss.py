@@ -12,13 +12,7 @@ from algos.tdmpc2.world_model import WorldModel
 OBS, ACT, TASKS = 30, 4, 5
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    """Small tensors run fastest on one thread (and do not fight parallel jobs for the 2 CI cores)."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")  # tests/algos/conftest.py
 
 
 def tiny_config(**kw):
@@ -71,9 +65,7 @@ def test_multi_task_forward_shapes_and_task_embedding_norm():
     model = WorldModel(cfg, OBS, ACT, TASKS)
     task = torch.arange(TASKS)
     task_vec = model.task_vector(task)
-    assert task_vec.shape == (TASKS, 8) and (task_vec.norm(dim=-1) <= 1 + 1e-5).all(), (
-        f"norms {task_vec.norm(dim=-1)}"
-    )
+    assert task_vec.shape == (TASKS, 8) and (task_vec.norm(dim=-1) <= 1 + 1e-5).all(), f"norms {task_vec.norm(dim=-1)}"
     state = model.embed_step(torch.randn(TASKS, OBS), model.initial_state(TASKS))
     z = model.encode(state[0], task_vec)
     action = model.pi(z, task_vec, model.action_mask(task))[0]
@@ -137,9 +129,7 @@ def test_termination_enters_td_target_and_head_learns_it():
     out = agent.loss_module(batch)
     td = out["td_target_mean"].item()
     expected_min = 0.5 + 0.5 * cfg.resolved_discount * 2.0e4  # half the samples bootstrap
-    assert td > expected_min, (
-        f"mean TD target {td:.1f}: the non-terminal half must bootstrap (> {expected_min:.1f})"
-    )
+    assert td > expected_min, f"mean TD target {td:.1f}: the non-terminal half must bootstrap (> {expected_min:.1f})"
     # the termination head, applied to the predicted next latent, separates terminal from non-terminal
     batch["observation"][:32, :, 0] += 3.0
     batch["next", "observation"][:32, :, 0] += 3.0
@@ -165,9 +155,7 @@ def test_loss_decreases_on_fixed_dataset():
     for _ in range(200):
         last = agent.update(batch)
     for key, factor in (("consistency", 0.5), ("reward_ce", 0.7), ("value_ce", 0.7), ("loss_model", 0.5)):
-        assert last[key] < factor * first[key], (
-            f"{key}: {first[key]:.4f} -> {last[key]:.4f}, expected < x{factor}"
-        )
+        assert last[key] < factor * first[key], f"{key}: {first[key]:.4f} -> {last[key]:.4f}, expected < x{factor}"
 
 
 def test_window_masks_after_done_and_padding_and_short_episodes():

@@ -9,13 +9,7 @@ from algos.tdmpc2.planner import MPPIPlanner
 HORIZON, ACTION_DIM = 3, 2
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    """Small tensors run fastest on one thread (and do not fight parallel jobs for the 2 CI cores)."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")  # tests/algos/conftest.py
 
 
 class LinearQuadraticModel(nn.Module):
@@ -102,9 +96,7 @@ def test_default_settings_improve_on_the_prior():
     model, gamma = LinearQuadraticModel(), 0.9
     z0 = (torch.rand(8, 2) * 2 - 1) * 0.5
     optimum = torch.stack([analytic_optimum(model, z, gamma) for z in z0])
-    planner = MPPIPlanner(
-        model, ACTION_DIM, horizon=HORIZON
-    )  # 6 iterations, 512 samples, 24 prior trajectories
+    planner = MPPIPlanner(model, ACTION_DIM, horizon=HORIZON)  # 6 iterations, 512 samples, 24 prior trajectories
     _, mean = plan(planner, z0, gamma)
     err, prior_err = (mean - optimum).abs().mean().item(), optimum.abs().mean().item()
     assert err < 0.5 * prior_err, f"mean abs error {err:.3f}, prior (zero action) error {prior_err:.3f}"
@@ -147,7 +139,5 @@ def test_action_mask_and_warm_start():
     _, warm = plan(planner, z0, 0.9, is_init=False, prev_mean=prev)
     _, cold = plan(planner, z0, 0.9, is_init=True, prev_mean=prev)
     expected = torch.tensor([[0.7, -0.7], [0.2, 0.2], [0.0, 0.0]])
-    assert torch.allclose(warm[0], expected, atol=1e-3), (
-        f"warm-started mean {warm[0].tolist()}, expected {expected}"
-    )
+    assert torch.allclose(warm[0], expected, atol=1e-3), f"warm-started mean {warm[0].tolist()}, expected {expected}"
     assert cold.abs().max() < 1e-3, f"episode-start mean {cold[0].tolist()}, expected zeros"

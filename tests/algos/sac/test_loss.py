@@ -11,13 +11,7 @@ from algos.sac.networks import NetworkSizes
 OBS, ACT, TASKS = 30, 4, 5
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    """Small tensors run fastest on one thread (two threads spin against other jobs on the 2 CI cores)."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")  # tests/algos/conftest.py
 
 
 def make_agent(burn_in=2, horizon=4, encoding="onehot"):
