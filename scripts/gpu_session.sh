@@ -5,7 +5,8 @@
 #   bash scripts/gpu_session.sh probe        # self-check + small bench + CUDA smoke training (~3 min)
 #   bash scripts/gpu_session.sh bench        # parity, simulator, wrapper, soak, CUDA smoke, SAC throughput (~6 min)
 #   bash scripts/gpu_session.sh bench_tdmpc2 # TD-MPC2 vs torchrl 0.15's port, eager (one 10-min call)
-#   bash scripts/gpu_session.sh bench_compile  # compiled TD-MPC2 and SAC updates (one 10-min call)
+#   bash scripts/gpu_session.sh bench_compile  # compiled TD-MPC2 acting and updates (one 10-min call)
+#   bash scripts/gpu_session.sh bench_sac_compile  # compiled SAC updates (~7 min)
 #   bash scripts/gpu_session.sh sac_a1       # single-task SAC on A1, all ten patients (one 10-min call)
 #   bash scripts/gpu_session.sh gpu_short    # the paper's protocol, short profile (one 10-min call)
 #
@@ -22,7 +23,7 @@ keep_run() {  # copy a run's small artefacts (the device tool brings back a limi
 }
 trap 'tar czf "$OUT/warp_cuda_cache.tgz" .warp_cuda_cache 2>/dev/null' EXIT
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | tee "$OUT/gpu.txt"
-stage=${1:?stage: probe | bench | bench_tdmpc2 | bench_compile | sac_a1 | gpu_short}
+stage=${1:?stage: probe | bench | bench_tdmpc2 | bench_compile | bench_sac_compile | sac_a1 | gpu_short}
 shift
 case "$stage" in
   probe)
@@ -56,10 +57,12 @@ case "$stage" in
       --json "$OUT/bench_tdmpc2_cuda.json" 2>&1 | tail -25
     ;;
   bench_compile)
-    timeout 330 python3 scripts/bench_tdmpc2.py --device cuda --frameworks ours --compile --compile-mode reduce-overhead \
+    timeout 560 python3 scripts/bench_tdmpc2.py --device cuda --frameworks ours --compile --compile-mode reduce-overhead \
       --num-envs 1 16 256 1024 4096 --train-envs 256 --steps-per-collect 2 --train-batches 2 --repeats 5 \
       --json "$OUT/bench_tdmpc2_cuda_compile.json" 2>&1 | tail -15
-    timeout 230 python3 scripts/bench_train.py --algo sac --device cuda --num-envs 1024 --steps 20 --updates 100 \
+    ;;
+  bench_sac_compile)
+    timeout 400 python3 scripts/bench_train.py --algo sac --device cuda --num-envs 1024 --steps 20 --updates 100 \
       --compile --compile-mode reduce-overhead --json "$OUT/bench_train_sac_compile.json" 2>&1 | tail -5
     ;;
   sac_a1)
@@ -74,7 +77,7 @@ case "$stage" in
     cp -r "$RUNS/gpu_short/report" "$OUT/" 2>/dev/null
     ;;
   *)
-    echo "unknown stage '$stage'; valid: probe, bench, bench_tdmpc2, bench_compile, sac_a1, gpu_short" >&2
+    echo "unknown stage '$stage'; valid: probe, bench, bench_tdmpc2, bench_compile, bench_sac_compile, sac_a1, gpu_short" >&2
     exit 2
     ;;
 esac
