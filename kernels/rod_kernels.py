@@ -623,30 +623,12 @@ def add_rhs(rhs: wp.array2d(dtype=wp.float64), e: int, p: int, f: wp.vec3d):
         rhs[e, 3 * p + a] = rhs[e, 3 * p + a] + f[a]
 
 
-@wp.func
-def wall_penalty(gap: wp.float64, stiffness: wp.float64, skin: wp.float64):
-    """(normal force, its derivative with penetration) of the wall penalty at clearance `gap` (mm).
-
-    The force ramps up quadratically over a skin of width `skin` centred on the wall and is linear
-    (slope `stiffness`) beyond, so force and stiffness are continuous in position: a node touching
-    the wall does not switch a full penalty stiffness on or off from one sub-step to the next, which
-    made trajectories sensitive to rounding. `skin = 0` is the plain one-sided linear penalty.
-    """
-    depth = skin * wp.float64(0.5) - gap
-    if depth <= F0:
-        return wp.vec2d(F0, F0)
-    if depth < skin:
-        return wp.vec2d(stiffness * depth * depth / (wp.float64(2.0) * skin), stiffness * depth / skin)
-    return wp.vec2d(stiffness * (depth - skin * wp.float64(0.5)), stiffness)
-
-
 @wp.kernel
 def assemble_and_solve(
     chain_info: wp.array2d(dtype=wp.int32),
     fault: wp.array(dtype=wp.int32),
     dt: wp.float64,
     contact_stiffness: wp.float64,
-    contact_skin: wp.float64,
     friction: wp.float64,
     friction_speed: wp.float64,
     velocity_damping: wp.float64,
@@ -695,10 +677,9 @@ def assemble_and_solve(
             hess = eye * (mass * inv_dt2)
             gap = ch_gap[e, p]
             nrm = ch_normal[e, p]
-            penalty = wall_penalty(gap, contact_stiffness, contact_skin)
-            if penalty[1] > F0:
-                grad = grad + nrm * penalty[0]
-                hess = hess + wp.outer(nrm, nrm) * penalty[1]
+            if gap < F0:
+                grad = grad - nrm * (contact_stiffness * gap)
+                hess = hess + wp.outer(nrm, nrm) * contact_stiffness
             if ch_force0[e, p] > F0 and friction > F0:
                 # Coulomb friction as implicit viscous drag with the lagged slip speed: it only ever
                 # opposes the new slip (no reversal chatter) and equals mu N while sliding steadily.
@@ -794,9 +775,11 @@ def assemble_and_solve(
         if ch_free[e, p] == 1:
             dx = wp.vec3d(rhs[e, 3 * p], rhs[e, 3 * p + 1], rhs[e, 3 * p + 2]) * shrink
             ch_x[e, p] = ch_x[e, p] + dx
-            # Normal force the solve applied: the penalty's linear model at the new position.
-            penalty = wall_penalty(ch_gap[e, p], contact_stiffness, contact_skin)
-            ch_fn[e, p] = wp.max(F0, penalty[0] + penalty[1] * wp.dot(ch_normal[e, p], dx))
+            # Normal force the solve applied: penalty on the linearised clearance at the new position.
+            fn = F0
+            if ch_gap[e, p] < F0:
+                fn = wp.max(F0, -(ch_gap[e, p] - wp.dot(ch_normal[e, p], dx)) * contact_stiffness)
+            ch_fn[e, p] = fn
 
 
 @wp.kernel

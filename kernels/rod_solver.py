@@ -35,9 +35,9 @@ Contact: penalty energy (k_c/2) min(0, gap)^2 on every free node against the sig
 (linearised about the current normal, implicit in the solve), then a projection of any penetration
 beyond `max_penetration_mm` back to exactly that depth (an earlier projection to half that depth was
 a jump that moved wall-touching nodes by ~0.02 mm for a 1e-9 mm change of the state; see
-tests/envs/test_simulation_continuity.py). `contact_skin_mm > 0` ramps the penalty in quadratically
-over a thin skin so that its stiffness is continuous too; measured on the parity scenario it did not
-slow the divergence of contact-rich trajectories, and it biased the friction case, so it is off.
+tests/envs/test_simulation_continuity.py). A penalty ramped in over a thin skin (continuous
+stiffness too) was tried: on the parity scenario it did not slow the divergence of contact-rich
+trajectories, and a 0.04 mm skin biased the friction case by 9%, so it was not kept.
 Coulomb friction as lagged implicit viscous friction,
 F_t = -mu N v_t / max(|v_t|, eps), which equals mu N whenever the node slides faster than eps.
 Normal force magnitudes per node are kept (`RodState.contact_force`) for safety metrics.
@@ -73,7 +73,6 @@ class RodSolverConfig:
     substeps: int = 10
     newton_iterations: int = 1
     contact_stiffness: float = 1e5  # kg/s^2: beyond the skin, 1 N more wall force = 0.01 mm deeper
-    contact_skin_mm: float = 0.0  # > 0: the penalty ramps in over this width centred on the wall
     friction: float = 0.1  # Coulomb coefficient (stEVE's SOFA default)
     friction_speed_mm_s: float = 0.5  # below this sliding speed friction is viscous (regularised stick)
     velocity_damping: float = 1.0  # 1/s, mass-proportional
@@ -89,7 +88,6 @@ class RodSolverConfig:
             ("substeps", self.substeps >= 1, ">= 1"),
             ("newton_iterations", self.newton_iterations >= 1, ">= 1"),
             ("contact_stiffness", self.contact_stiffness > 0, "> 0"),
-            ("contact_skin_mm", 0 <= self.contact_skin_mm < 1, "in [0, 1)"),
             ("friction", self.friction >= 0, ">= 0"),
             ("friction_speed_mm_s", self.friction_speed_mm_s > 0, "> 0"),
             ("velocity_damping", self.velocity_damping >= 0, ">= 0"),
@@ -517,7 +515,6 @@ class RodSolver:
                     state.fault,
                     dt64,
                     wp.float64(cfg.contact_stiffness),
-                    wp.float64(cfg.contact_skin_mm),
                     wp.float64(cfg.friction),
                     wp.float64(cfg.friction_speed_mm_s),
                     wp.float64(cfg.velocity_damping),
