@@ -11,7 +11,9 @@ nodes inside the catheter are slaved to the catheter centreline and carry no deg
 When the catheter is not inserted, the chain starts with the guidewire's own sheath nodes.
 
 Sequential per-environment work (frames, the twist solve, the banded Cholesky) runs one thread per
-environment; per-node work (placement, gathering, contact) runs over (environment, node).
+environment; per-node work (placement, gathering, contact) runs over (environment, node). The
+Cholesky's scratch band and right-hand side, the bulk of the sequential kernels' memory traffic, are
+(rows, E) instead, so that the 32 threads of a warp (32 environments) touch consecutive words.
 Mechanics run in float64; the solve is a stiff direct factorisation, and float32 positions would
 put ~1e-5 mm of round-off into springs of ~5e4 kg/s^2 stiffness.
 """
@@ -614,13 +616,13 @@ def add_block(band: wp.array3d(dtype=wp.float64), e: int, p: int, q: int, h: wp.
             row = 3 * p + a
             col = 3 * q + b
             if row >= col:
-                band[e, row, row - col] = band[e, row, row - col] + h[a, b]
+                band[row, row - col, e] = band[row, row - col, e] + h[a, b]
 
 
 @wp.func
 def add_rhs(rhs: wp.array2d(dtype=wp.float64), e: int, p: int, f: wp.vec3d):
     for a in range(3):
-        rhs[e, 3 * p + a] = rhs[e, 3 * p + a] + f[a]
+        rhs[3 * p + a, e] = rhs[3 * p + a, e] + f[a]
 
 
 @wp.kernel
@@ -661,9 +663,9 @@ def assemble_and_solve(
     w_start = chain_info[e, 3]
     rows = 3 * n
     for r in range(rows):
-        rhs[e, r] = F0
+        rhs[r, e] = F0
         for k in range(BAND + 1):
-            band[e, r, k] = F0
+            band[r, k, e] = F0
     eye = wp.identity(n=3, dtype=wp.float64)
     inv_dt = F1 / dt
     inv_dt2 = inv_dt * inv_dt
@@ -735,45 +737,45 @@ def assemble_and_solve(
     for p in range(n):
         if ch_free[e, p] == 0:
             for a in range(3):
-                band[e, 3 * p + a, 0] = F1
-                rhs[e, 3 * p + a] = F0
-    # In-place banded Cholesky (lower band storage: band[e, r, k] = L[r, r - k]).
+                band[3 * p + a, 0, e] = F1
+                rhs[3 * p + a, e] = F0
+    # In-place banded Cholesky (lower band storage: band[r, k, e] = L[r, r - k]).
     for j in range(rows):
         kmax = wp.min(j, BAND)
         for kk in range(kmax):
             k = kmax - kk  # columns c = j - k in ascending order
             c = j - k
-            s = band[e, j, k]
+            s = band[j, k, e]
             for m in range(wp.max(j - BAND, 0), c):
-                s = s - band[e, j, j - m] * band[e, c, c - m]
-            band[e, j, k] = s / band[e, c, 0]
-        s = band[e, j, 0]
+                s = s - band[j, j - m, e] * band[c, c - m, e]
+            band[j, k, e] = s / band[c, 0, e]
+        s = band[j, 0, e]
         for m in range(wp.max(j - BAND, 0), j):
-            s = s - band[e, j, j - m] * band[e, j, j - m]
-        band[e, j, 0] = wp.sqrt(wp.max(s, wp.float64(1e-30)))
+            s = s - band[j, j - m, e] * band[j, j - m, e]
+        band[j, 0, e] = wp.sqrt(wp.max(s, wp.float64(1e-30)))
     for j in range(rows):
-        s = rhs[e, j]
+        s = rhs[j, e]
         for m in range(wp.max(j - BAND, 0), j):
-            s = s - band[e, j, j - m] * rhs[e, m]
-        rhs[e, j] = s / band[e, j, 0]
+            s = s - band[j, j - m, e] * rhs[m, e]
+        rhs[j, e] = s / band[j, 0, e]
     for jj in range(rows):
         j = rows - 1 - jj
-        s = rhs[e, j]
+        s = rhs[j, e]
         for i in range(j + 1, wp.min(j + BAND + 1, rows)):
-            s = s - band[e, i, i - j] * rhs[e, i]
-        rhs[e, j] = s / band[e, j, 0]
+            s = s - band[i, i - j, e] * rhs[i, e]
+        rhs[j, e] = s / band[j, 0, e]
     # Trust region: no node moves more than max_step per Newton step, so contacts are met before
     # a node can jump through a wall (the step is scaled as a whole, keeping its direction).
     largest = F0
     for p in range(n):
         if ch_free[e, p] == 1:
-            largest = wp.max(largest, wp.length(wp.vec3d(rhs[e, 3 * p], rhs[e, 3 * p + 1], rhs[e, 3 * p + 2])))
+            largest = wp.max(largest, wp.length(wp.vec3d(rhs[3 * p, e], rhs[3 * p + 1, e], rhs[3 * p + 2, e])))
     shrink = F1
     if largest > max_step:
         shrink = max_step / largest
     for p in range(n):
         if ch_free[e, p] == 1:
-            dx = wp.vec3d(rhs[e, 3 * p], rhs[e, 3 * p + 1], rhs[e, 3 * p + 2]) * shrink
+            dx = wp.vec3d(rhs[3 * p, e], rhs[3 * p + 1, e], rhs[3 * p + 2, e]) * shrink
             ch_x[e, p] = ch_x[e, p] + dx
             # Normal force the solve applied: penalty on the linearised clearance at the new position.
             fn = F0

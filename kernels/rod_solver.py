@@ -241,8 +241,11 @@ class RodSolver:
         self.ch_fext, self.ch_d1, self.ch_dtbar, self.ch_normal, self.ch_qpos = (z((e, n), wp.vec3d) for _ in range(5))
         self.ch_qgap = z((e, n), wp.float64)
         self.tw_grad, self.tw_hess, self.tw_c, self.tw_d = (z((e, n), wp.float64) for _ in range(4))
-        self.band = z((e, 3 * n, K.BAND + 1), wp.float64)
-        self.rhs = z((e, 3 * n), wp.float64)
+        # The per-environment solve runs one thread per environment, so its scratch band and
+        # right-hand side put the environment index last: a warp's 32 threads then read and write
+        # 32 consecutive words (coalesced on CUDA) at every step of the factorisation.
+        self.band = z((3 * n, K.BAND + 1, e), wp.float64)
+        self.rhs = z((3 * n, e), wp.float64)
         self.settle_mask, self.saved_fault = z(e, wp.int32), z(e, wp.int32)
         self.zero_control = self.make_control()
         self.graphs = GraphCache(dev, enabled=self.config.cuda_graphs)
