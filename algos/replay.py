@@ -100,6 +100,9 @@ def make_replay_buffer(
         output_layout="batch_time",
         init_key=None,  # keep the stored "is_init": it tells episode starts from slice starts
         truncated_key=None,  # keep the environment's truncation flags
+        # Episode boundaries are found once per extend (the sampler drops the cache on every extend)
+        # instead of by a scan of the whole storage at every update.
+        cache_values=True,
     )
     return TensorDictReplayBuffer(storage=store, sampler=sampler, batch_size=batch_size * sequence_length)
 
@@ -128,6 +131,7 @@ def mark_column_ends(buffer: TensorDictReplayBuffer) -> None:
     rows = storage.shape[0]
     last_row = (rows_written(buffer) - 1) % rows
     storage._storage[SEGMENT_END_KEY][last_row] = True  # private: TorchRL has no public per-item write
+    buffer.sampler._cache.clear()  # the cached episode boundaries predate the new ends
 
 
 def sample_sequences(buffer: TensorDictReplayBuffer, sequence_length: int) -> TensorDictBase:
