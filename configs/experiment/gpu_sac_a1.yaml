@@ -11,7 +11,13 @@ env:
 algo:
   heatup_steps: 20000
   updates_per_step: 0.05
-  batch_size: 64
+  batch_size: 128
+  agent:
+    # About 1.2e4 updates fit the budget. From alpha = 1 (stEVE's start) at lr 3e-4, the entropy
+    # coefficient needs ~1.5e4 updates to fall to 0.01, so the policy would stay near-random for the
+    # whole run; start lower and let it adapt faster.
+    alpha_init: 0.1
+    alpha_lr: 1.0e-3
 training:
   total_steps: 500000
   time_limit_s: 330            # leaves room for start-up and the final evaluation in 10 minutes
