@@ -86,6 +86,9 @@ case "$stage" in
       --json "$OUT/gpu_parity.json" 2>&1 | grep -v "^Module\|^Warp\|^ \|warn"
     python3 scripts/train.py algo=sac experiment=gpu_sac_a1 hydra.run.dir="$RUNS/sac_a1" "$@" 2>&1 | tail -40
     keep_run sac_a1
+    # what is left of the call: where a simulator step's time goes (profile stage, smaller)
+    timeout 90 python3 scripts/profile_sim.py --device cuda:0 --num-envs 1 4096 --steps 3 \
+      --json "$OUT/profile_sim_cuda.json" 2>&1 | grep -v "^Module\|^Warp\|^   \|warn\|USDT"
     ;;
   gpu_short)
     python3 scripts/pipeline.py experiment=gpu_short hydra.run.dir="$RUNS/gpu_short" "$@" 2>&1 | tail -60
