@@ -93,9 +93,21 @@ def run_episodes(
     episode metrics (`EPISODE_KEYS`), where it ran ("episode_index" k * E + i, "env_id",
     "episode_number"), its task and patient, and how it started ("initial_path_length_mm",
     "start_tip_{x,y,z}_mm"), by which two agents' episodes can be checked to be the same.
+
+    Torch's global generators are seeded with `seed` for the run and restored afterwards, so a
+    policy that draws from them (TD-MPC2's planner samples its candidate actions) acts the same
+    on every evaluation, and evaluating does not change the caller's random stream.
     """
     if not isinstance(num_episodes, int) or num_episodes < 1:
         raise ValueError(f"num_episodes = {num_episodes!r} is invalid; must be an int >= 1")
+    device = getattr(env, "device", None)
+    cuda = [device] if device is not None and torch.device(device).type == "cuda" else []
+    with torch.random.fork_rng(devices=cuda):
+        torch.manual_seed(seed)
+        return _run_episodes(env, policy, num_episodes, seed, record_keys)
+
+
+def _run_episodes(env, policy, num_episodes, seed, record_keys):
     num_envs = int(env.batch_size[0])
     per_env = math.ceil(num_episodes / num_envs)
     env.set_seed(seed)

@@ -40,3 +40,22 @@ def test_same_episodes_for_every_policy_and_per_task_summary():
         assert math.isnan(again["all"]["procedure_time_s"]), "procedure time without a success should be NaN"
     flat = flatten_metrics(again)
     assert "eval/all/success_rate" in flat and "eval/all/peak_tip_force_n" in flat, sorted(flat)
+
+
+def test_planning_agent_evaluates_repeatably_and_leaves_the_global_rng_alone():
+    # TD-MPC2's planner draws its candidate actions from torch's global generator.
+    from algos.tdmpc2.agent import TdMpc2Agent
+    from tests.algos.test_tdmpc2_agent import make_env as make_tdmpc2_env
+    from tests.algos.test_tdmpc2_agent import small_config
+
+    agent = TdMpc2Agent(small_config(), obs_dim=30, action_dim=4, num_tasks=5)
+    env = make_tdmpc2_env(agent, 2, max_steps=5)
+    torch.manual_seed(11)
+    expected_next = torch.rand(3)
+    torch.manual_seed(11)
+    rec_a, tr_a = run_episodes(env, agent.policy(explore=False), 3, seed=5, record_keys=["action"])
+    assert torch.equal(torch.rand(3), expected_next), "evaluation changed the caller's random stream"
+    torch.manual_seed(99)  # a different global state before the second evaluation
+    rec_b, tr_b = run_episodes(env, agent.policy(explore=False), 3, seed=5, record_keys=["action"])
+    assert torch.equal(tr_a["action"], tr_b["action"]), "the planner's actions differ between two evaluations"
+    assert [r["episode_path_ratio"] for r in rec_a] == [r["episode_path_ratio"] for r in rec_b]
