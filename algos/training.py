@@ -84,7 +84,8 @@ class TrainSettings:
             "heatup_steps": (int_at_least(0), "an int >= 0"),
             "updates_per_step": (lambda v: isinstance(v, int | float) and 0 < v <= 64, "a number in (0, 64]"),
             "batch_size": (int_at_least(1), "an int >= 1"),
-            "steps_per_collect": (int_at_least(1), "an int >= 1"),
+            # torchrl 0.15's two-dimensional storage cannot take [E, 1] collector batches
+            "steps_per_collect": (int_at_least(2), "an int >= 2"),
             "eval_every_steps": (int_at_least(1), "an int >= 1"),
             "eval_episodes": (int_at_least(1), "an int >= 1"),
             "eval_num_envs": (int_at_least(1), "an int >= 1"),

@@ -141,6 +141,7 @@ def test_kill_minus_9_then_resume_keeps_counters_replay_and_optimiser(tmp_path):
         ("training.total_steps=0", "total_steps = 0 is invalid; must be an int >= 1"),
         ("replay.storage=disk", "replay_storage = 'disk' is invalid"),
         ("algo.updates_per_step=-1", "updates_per_step = -1 is invalid"),
+        ("training.steps_per_collect=1", "steps_per_collect = 1 is invalid; must be an int >= 2"),
         ("+training.eval_evry=5", "unknown training/replay option(s) ['eval_evry']"),
         ("env.options.max_start_target_path_mm=-3", "max_start_target_path_mm = -3 is invalid"),
     ],
