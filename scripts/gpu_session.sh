@@ -53,13 +53,13 @@ case "$stage" in
       --json "$OUT/bench_train_sac.json" 2>&1 | tail -5
     ;;
   profile)
-    timeout 75 python3 scripts/gpu_check.py --device cuda:0 --skip-cases \
+    timeout 120 python3 scripts/gpu_check.py --device cuda:0 --skip-cases \
       --cpu-reference .device-carry/parity/parity_cpu.npz --save-trajectory "$OUT/parity_cuda.npz" \
-      --json "$OUT/gpu_parity.json" 2>&1 | grep -v "^Module\|^Warp\|^ \|warn"
+      --json "$OUT/gpu_parity.json" 2>&1 | grep -v "^Module\|^Warp\|^   \|warn"
     timeout 150 python3 scripts/bench_sim.py --device cuda:0 --num-envs 1 1024 4096 16384 32768 --steps 8 \
       --json "$OUT/bench_sim_cuda.json" 2>&1 | grep -v "^Module\|^Warp\|^ \|warn"
     timeout 120 python3 scripts/profile_sim.py --device cuda:0 --num-envs 1 4096 16384 --steps 5 \
-      --json "$OUT/profile_sim_cuda.json" 2>&1 | grep -v "^Module\|^Warp\|^   \|warn\|USDT"
+      --json "$OUT/profile_sim_cuda.json" 2>&1 | grep -v "^Module\|^Warp\|^   [\"/]\|warn\|USDT"
     for algo in sac tdmpc2; do
       timeout 100 python3 scripts/train.py algo=$algo experiment=smoke env.device=cuda \
         hydra.run.dir="$RUNS/smoke_$algo" 2>&1 | tail -3
@@ -81,14 +81,14 @@ case "$stage" in
       --compile --compile-mode reduce-overhead --json "$OUT/bench_train_sac_compile.json" 2>&1 | tail -5
     ;;
   sac_a1)
-    timeout 75 python3 scripts/gpu_check.py --device cuda:0 --skip-cases \
+    timeout 120 python3 scripts/gpu_check.py --device cuda:0 --skip-cases \
       --cpu-reference .device-carry/parity/parity_cpu.npz --save-trajectory "$OUT/parity_cuda.npz" \
-      --json "$OUT/gpu_parity.json" 2>&1 | grep -v "^Module\|^Warp\|^ \|warn"
+      --json "$OUT/gpu_parity.json" 2>&1 | grep -v "^Module\|^Warp\|^   \|warn"
     python3 scripts/train.py algo=sac experiment=gpu_sac_a1 hydra.run.dir="$RUNS/sac_a1" "$@" 2>&1 | tail -40
     keep_run sac_a1
     # what is left of the call: where a simulator step's time goes (profile stage, smaller)
     timeout 90 python3 scripts/profile_sim.py --device cuda:0 --num-envs 1 4096 --steps 3 \
-      --json "$OUT/profile_sim_cuda.json" 2>&1 | grep -v "^Module\|^Warp\|^   \|warn\|USDT"
+      --json "$OUT/profile_sim_cuda.json" 2>&1 | grep -v "^Module\|^Warp\|^   [\"/]\|warn\|USDT"
     ;;
   gpu_short)
     python3 scripts/pipeline.py experiment=gpu_short hydra.run.dir="$RUNS/gpu_short" "$@" 2>&1 | tail -60
