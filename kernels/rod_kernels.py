@@ -265,6 +265,7 @@ def place_kinematic_nodes(
     base_roll: wp.array2d(dtype=wp.float64),
     feed_vel: wp.array2d(dtype=wp.float64),
     chain_info: wp.array2d(dtype=wp.int32),
+    fault: wp.array(dtype=wp.int32),
     ins_point: wp.array(dtype=wp.vec3d),
     ins_dir: wp.array(dtype=wp.vec3d),
     x: wp.array2d(dtype=wp.vec3d),
@@ -276,6 +277,8 @@ def place_kinematic_nodes(
 ):
     """Nodes in the sheath follow the insertion axis; guidewire nodes inside the catheter follow its centreline."""
     e, g = wp.tid()
+    if fault[e] != 0:  # frozen (another environment's relaxation) or faulted: left as it is
+        return
     dev = int(0)
     if g >= n_cath:
         dev = 1
@@ -316,6 +319,7 @@ def gather_chain(
     n_cath: int,
     inserted: wp.array2d(dtype=wp.float64),
     chain_info: wp.array2d(dtype=wp.int32),
+    fault: wp.array(dtype=wp.int32),
     x: wp.array2d(dtype=wp.vec3d),
     v: wp.array2d(dtype=wp.vec3d),
     force: wp.array2d(dtype=wp.float32),
@@ -340,7 +344,7 @@ def gather_chain(
 ):
     e, p = wp.tid()
     n = chain_info[e, 0]
-    if p >= n:
+    if p >= n or fault[e] != 0:  # frozen or faulted: its chain is not read until it is reset
         return
     c_start = chain_info[e, 1]
     c_count = chain_info[e, 2]
@@ -908,6 +912,7 @@ def place_along_route(
 def query_walls(
     field: SdfField,
     chain_info: wp.array2d(dtype=wp.int32),
+    fault: wp.array(dtype=wp.int32),
     patient: wp.array(dtype=wp.int32),
     scale: wp.array2d(dtype=wp.float32),
     skip_margin: wp.float64,
@@ -926,7 +931,7 @@ def query_walls(
     touch a wall and is not queried again (most of a device sits far from the aortic wall).
     """
     e, p = wp.tid()
-    if p >= chain_info[e, 0]:
+    if p >= chain_info[e, 0] or fault[e] != 0:
         return
     if ch_free[e, p] == 0:
         ch_gap[e, p] = wp.float64(1.0e6)

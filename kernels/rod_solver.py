@@ -393,6 +393,7 @@ class RodSolver:
                 state.base_roll,
                 self.feed_vel,
                 self.chain_info,
+                state.fault,
                 scene.insertion_point,
                 scene.insertion_direction,
                 state.x,
@@ -405,7 +406,7 @@ class RodSolver:
             device=md.device,
         )
 
-    def _query_walls(self, scene: RodScene) -> None:
+    def _query_walls(self, state: RodState, scene: RodScene) -> None:
         e, n = self.num_envs, self.model.num_nodes
         if scene.walls is None:
             wp.launch(K.clear_contacts, dim=(e, n), inputs=[self.chain_info, self.ch_gap], device=self.model.device)
@@ -416,6 +417,7 @@ class RodSolver:
             inputs=[
                 scene.walls.field,
                 self.chain_info,
+                state.fault,
                 scene.patient,
                 scene.scale,
                 wp.float64(self.config.wall_skip_margin_mm),
@@ -452,6 +454,7 @@ class RodSolver:
                 md.n_cath,
                 state.inserted,
                 self.chain_info,
+                state.fault,
                 state.x,
                 state.v,
                 state.contact_force,
@@ -509,7 +512,7 @@ class RodSolver:
         )
         for iteration in range(cfg.newton_iterations):
             if iteration > 0 or scene.walls is None:
-                self._query_walls(scene)  # the first iteration reuses the walls seen at the last sub-step's end
+                self._query_walls(state, scene)  # the first iteration reuses the walls seen at the last sub-step's end
             wp.launch(
                 K.assemble_and_solve,
                 dim=e,
@@ -542,7 +545,7 @@ class RodSolver:
                 ],
                 device=dev,
             )
-        self._query_walls(scene)
+        self._query_walls(state, scene)
         wp.launch(
             K.finish_substep,
             dim=(e, n),
