@@ -25,7 +25,8 @@ Choices made here, fixed for every patient:
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import functools
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -40,13 +41,22 @@ MIN_SAMPLING_LENGTH_MM = 1.0
 
 @dataclass(frozen=True)
 class VesselSample:
-    """A sampled start or target: a centerline point, where it is, and the route to it from the access."""
+    """A sampled start or target: a centerline point, where it is, and the route to it from the access.
+
+    The route is found on first use (an environment needs it for starts only; route finding is
+    most of the cost of drawing an episode).
+    """
 
     vessel: str
     arc_mm: float
     point_mm: np.ndarray
     radius_mm: float
-    route_mm: np.ndarray  # (M, 3) centerline polyline from the femoral access to `point_mm`
+    finder: Pathfinder = field(repr=False, compare=False)
+
+    @functools.cached_property
+    def route_mm(self) -> np.ndarray:
+        """(M, 3) centerline polyline from the femoral access to `point_mm`, mm."""
+        return self.finder.route_from_access(self.vessel, self.arc_mm)
 
     @property
     def route_length_mm(self) -> float:
@@ -201,7 +211,7 @@ class Task:
             arc_mm=arc,
             point_mm=points[0],
             radius_mm=float(radii[0]),
-            route_mm=finder.route_from_access(vessel, arc),
+            finder=finder,
         )
 
     def sample_start(
