@@ -12,8 +12,8 @@ When the catheter is not inserted, the chain starts with the guidewire's own she
 
 Sequential per-environment work (frames, the twist solve, the banded Cholesky) runs one thread per
 environment; per-node work (placement, gathering, contact) runs over (environment, node). The
-Cholesky's scratch band and right-hand side, the bulk of the sequential kernels' memory traffic, are
-(rows, E) instead, so that the 32 threads of a warp (32 environments) touch consecutive words.
+Cholesky's scratch blocks and right-hand side, the bulk of the sequential kernels' memory traffic,
+are (chain, E) instead, so that the 32 threads of a warp (32 environments) touch consecutive blocks.
 Mechanics run in float64; the solve is a stiff direct factorisation, and float32 positions would
 put ~1e-5 mm of round-off into springs of ~5e4 kg/s^2 stiffness.
 """
@@ -26,7 +26,6 @@ wp.set_module_options({"enable_backward": False})
 
 UNKNOWN_GAP = wp.constant(wp.float64(-1.0e30))  # "no valid wall query yet": forces one
 
-BAND = 8  # scalar half-bandwidth of the 3-DOF-per-node system: bending couples node i with i +/- 2
 F0 = wp.constant(wp.float64(0.0))
 F1 = wp.constant(wp.float64(1.0))
 
@@ -613,20 +612,67 @@ def frames_and_twist(
 
 
 @wp.func
-def add_block(band: wp.array3d(dtype=wp.float64), e: int, p: int, q: int, h: wp.mat33d):
-    """Accumulate a 3x3 block into the lower band at block (p, q) with p >= q."""
-    for a in range(3):
-        for b in range(3):
-            row = 3 * p + a
-            col = 3 * q + b
-            if row >= col:
-                band[row, row - col, e] = band[row, row - col, e] + h[a, b]
+def add_block(
+    diag: wp.array2d(dtype=wp.mat33d),
+    sub1: wp.array2d(dtype=wp.mat33d),
+    sub2: wp.array2d(dtype=wp.mat33d),
+    e: int,
+    p: int,
+    q: int,
+    h: wp.mat33d,
+):
+    """Accumulate the 3x3 block (p, q), p - q in {0, 1, 2}, of the symmetric block-banded matrix."""
+    if p == q:
+        diag[p, e] = diag[p, e] + h
+    elif p == q + 1:
+        sub1[p, e] = sub1[p, e] + h
+    else:
+        sub2[p, e] = sub2[p, e] + h
 
 
 @wp.func
-def add_rhs(rhs: wp.array2d(dtype=wp.float64), e: int, p: int, f: wp.vec3d):
-    for a in range(3):
-        rhs[3 * p + a, e] = rhs[3 * p + a, e] + f[a]
+def add_rhs(rhs: wp.array2d(dtype=wp.vec3d), e: int, p: int, f: wp.vec3d):
+    rhs[p, e] = rhs[p, e] + f
+
+
+@wp.func
+def chol3(a: wp.mat33d):
+    """Lower Cholesky factor of a symmetric 3x3 block (its lower triangle is read)."""
+    tiny = wp.float64(1e-30)
+    l00 = wp.sqrt(wp.max(a[0, 0], tiny))
+    l10 = a[1, 0] / l00
+    l20 = a[2, 0] / l00
+    l11 = wp.sqrt(wp.max(a[1, 1] - l10 * l10, tiny))
+    l21 = (a[2, 1] - l20 * l10) / l11
+    l22 = wp.sqrt(wp.max(a[2, 2] - l20 * l20 - l21 * l21, tiny))
+    return wp.mat33d(l00, F0, F0, l10, l11, F0, l20, l21, l22)
+
+
+@wp.func
+def lower_solve(m: wp.mat33d, b: wp.vec3d):
+    """m^-1 b for a lower-triangular m."""
+    y0 = b[0] / m[0, 0]
+    y1 = (b[1] - m[1, 0] * y0) / m[1, 1]
+    y2 = (b[2] - m[2, 0] * y0 - m[2, 1] * y1) / m[2, 2]
+    return wp.vec3d(y0, y1, y2)
+
+
+@wp.func
+def lower_t_solve(m: wp.mat33d, b: wp.vec3d):
+    """m^-T b for a lower-triangular m."""
+    x2 = b[2] / m[2, 2]
+    x1 = (b[1] - m[2, 1] * x2) / m[1, 1]
+    x0 = (b[0] - m[1, 0] * x1 - m[2, 0] * x2) / m[0, 0]
+    return wp.vec3d(x0, x1, x2)
+
+
+@wp.func
+def right_lower_t_solve(b: wp.mat33d, m: wp.mat33d):
+    """b m^-T for a lower-triangular m (each row of b solved against m)."""
+    r0 = lower_solve(m, wp.vec3d(b[0, 0], b[0, 1], b[0, 2]))
+    r1 = lower_solve(m, wp.vec3d(b[1, 0], b[1, 1], b[1, 2]))
+    r2 = lower_solve(m, wp.vec3d(b[2, 0], b[2, 1], b[2, 2]))
+    return wp.mat33d(r0[0], r0[1], r0[2], r1[0], r1[1], r1[2], r2[0], r2[1], r2[2])
 
 
 @wp.kernel
@@ -653,11 +699,13 @@ def assemble_and_solve(
     ch_normal: wp.array2d(dtype=wp.vec3d),
     ch_force0: wp.array2d(dtype=wp.float64),
     ch_fext: wp.array2d(dtype=wp.vec3d),
-    band: wp.array3d(dtype=wp.float64),
-    rhs: wp.array2d(dtype=wp.float64),
+    diag: wp.array2d(dtype=wp.mat33d),
+    sub1: wp.array2d(dtype=wp.mat33d),
+    sub2: wp.array2d(dtype=wp.mat33d),
+    rhs: wp.array2d(dtype=wp.vec3d),
     ch_fn: wp.array2d(dtype=wp.float64),
 ):
-    """One Newton step of the backward-Euler incremental potential, solved by banded Cholesky."""
+    """One Newton step of the backward-Euler incremental potential, solved by block-banded Cholesky."""
     e = wp.tid()
     if fault[e] != 0:
         return
@@ -665,12 +713,13 @@ def assemble_and_solve(
     c_start = chain_info[e, 1]
     c_count = chain_info[e, 2]
     w_start = chain_info[e, 3]
-    rows = 3 * n
-    for r in range(rows):
-        rhs[r, e] = F0
-        for k in range(BAND + 1):
-            band[r, k, e] = F0
     eye = wp.identity(n=3, dtype=wp.float64)
+    zero3 = wp.mat33d()
+    for p in range(n):
+        rhs[p, e] = wp.vec3d()
+        diag[p, e] = zero3
+        sub1[p, e] = zero3
+        sub2[p, e] = zero3
     inv_dt = F1 / dt
     inv_dt2 = inv_dt * inv_dt
     damp = F1 / (F1 + velocity_damping * dt)
@@ -695,7 +744,7 @@ def assemble_and_solve(
                 grad = grad + proj * (ch_x[e, p] - ch_x0[e, p]) * (c_fric * inv_dt)
                 hess = hess + proj * (c_fric * inv_dt)
             add_rhs(rhs, e, p, -grad)
-            add_block(band, e, p, p, hess)
+            add_block(diag, sub1, sub2, e, p, p, hess)
     # Stretch springs along the chain (projected spring Hessian: never indefinite).
     for p in range(n - 1):
         g = chain_node(p + 1, c_start, c_count, w_start, n_cath)
@@ -714,12 +763,12 @@ def assemble_and_solve(
         fb = ch_free[e, p + 1] == 1
         if fa:
             add_rhs(rhs, e, p, f)
-            add_block(band, e, p, p, kmat)
+            add_block(diag, sub1, sub2, e, p, p, kmat)
         if fb:
             add_rhs(rhs, e, p + 1, -f)
-            add_block(band, e, p + 1, p + 1, kmat)
+            add_block(diag, sub1, sub2, e, p + 1, p + 1, kmat)
         if fa and fb:
-            add_block(band, e, p + 1, p, -kmat)
+            add_block(diag, sub1, sub2, e, p + 1, p, -kmat)
     # Bending: quadratic in positions with a lagged rest turning vector (constant Hessian).
     for p in range(1, n - 1):
         bend = ch_B[e, p]
@@ -736,50 +785,65 @@ def assemble_and_solve(
                     for b in range(a + 1):
                         nb = p - 1 + b
                         if ch_free[e, nb] == 1:
-                            add_block(band, e, na, nb, eye * (w * coef[a] * coef[b]))
-    # Clamped chain nodes: identity rows, zero increment.
+                            add_block(diag, sub1, sub2, e, na, nb, eye * (w * coef[a] * coef[b]))
+    # Clamped chain nodes: identity rows, zero increment (no other block touches them).
     for p in range(n):
         if ch_free[e, p] == 0:
-            for a in range(3):
-                band[3 * p + a, 0, e] = F1
-                rhs[3 * p + a, e] = F0
-    # In-place banded Cholesky (lower band storage: band[r, k, e] = L[r, r - k]).
-    for j in range(rows):
-        kmax = wp.min(j, BAND)
-        for kk in range(kmax):
-            k = kmax - kk  # columns c = j - k in ascending order
-            c = j - k
-            s = band[j, k, e]
-            for m in range(wp.max(j - BAND, 0), c):
-                s = s - band[j, j - m, e] * band[c, c - m, e]
-            band[j, k, e] = s / band[c, 0, e]
-        s = band[j, 0, e]
-        for m in range(wp.max(j - BAND, 0), j):
-            s = s - band[j, j - m, e] * band[j, j - m, e]
-        band[j, 0, e] = wp.sqrt(wp.max(s, wp.float64(1e-30)))
-    for j in range(rows):
-        s = rhs[j, e]
-        for m in range(wp.max(j - BAND, 0), j):
-            s = s - band[j, j - m, e] * rhs[m, e]
-        rhs[j, e] = s / band[j, 0, e]
-    for jj in range(rows):
-        j = rows - 1 - jj
-        s = rhs[j, e]
-        for i in range(j + 1, wp.min(j + BAND + 1, rows)):
-            s = s - band[i, i - j, e] * rhs[i, e]
-        rhs[j, e] = s / band[j, 0, e]
+            diag[p, e] = eye
+            rhs[p, e] = wp.vec3d()
+    # In-place block Cholesky of the block-pentadiagonal system (bending couples node p with
+    # p +/- 2), in 3x3 blocks: L[p, p] -> diag, L[p, p - 1] -> sub1, L[p, p - 2] -> sub2. The two
+    # previous block rows stay in registers, so each row reads only its own three blocks.
+    d_prev = eye  # L[p - 1, p - 1]
+    d_prev2 = eye  # L[p - 2, p - 2]
+    s_prev = zero3  # L[p - 1, p - 2]
+    for p in range(n):
+        l2 = zero3
+        l1 = zero3
+        if p >= 2:
+            l2 = right_lower_t_solve(sub2[p, e], d_prev2)
+        if p >= 1:
+            l1 = right_lower_t_solve(sub1[p, e] - l2 * wp.transpose(s_prev), d_prev)
+        lp = chol3(diag[p, e] - l1 * wp.transpose(l1) - l2 * wp.transpose(l2))
+        diag[p, e] = lp
+        sub1[p, e] = l1
+        sub2[p, e] = l2
+        d_prev2 = d_prev
+        d_prev = lp
+        s_prev = l1
+    # Forward (L y = b) and backward (L^T x = y) substitution, in place in rhs.
+    y_prev = wp.vec3d()
+    y_prev2 = wp.vec3d()
+    for p in range(n):
+        y = lower_solve(diag[p, e], rhs[p, e] - sub1[p, e] * y_prev - sub2[p, e] * y_prev2)
+        rhs[p, e] = y
+        y_prev2 = y_prev
+        y_prev = y
+    x_next = wp.vec3d()  # x[p + 1]
+    x_next2 = wp.vec3d()  # x[p + 2]
+    for pp in range(n):
+        p = n - 1 - pp
+        acc = rhs[p, e]
+        if p + 1 < n:
+            acc = acc - wp.transpose(sub1[p + 1, e]) * x_next
+        if p + 2 < n:
+            acc = acc - wp.transpose(sub2[p + 2, e]) * x_next2
+        x = lower_t_solve(diag[p, e], acc)
+        rhs[p, e] = x
+        x_next2 = x_next
+        x_next = x
     # Trust region: no node moves more than max_step per Newton step, so contacts are met before
     # a node can jump through a wall (the step is scaled as a whole, keeping its direction).
     largest = F0
     for p in range(n):
         if ch_free[e, p] == 1:
-            largest = wp.max(largest, wp.length(wp.vec3d(rhs[3 * p, e], rhs[3 * p + 1, e], rhs[3 * p + 2, e])))
+            largest = wp.max(largest, wp.length(rhs[p, e]))
     shrink = F1
     if largest > max_step:
         shrink = max_step / largest
     for p in range(n):
         if ch_free[e, p] == 1:
-            dx = wp.vec3d(rhs[3 * p, e], rhs[3 * p + 1, e], rhs[3 * p + 2, e]) * shrink
+            dx = rhs[p, e] * shrink
             ch_x[e, p] = ch_x[e, p] + dx
             # Normal force the solve applied: penalty on the linearised clearance at the new position.
             fn = F0

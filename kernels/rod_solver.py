@@ -24,9 +24,12 @@ those nodes are prescribed, and the two sheath nodes next to the insertion point
 tangent. Only inserted nodes touch the vessel wall.
 
 Time stepping: backward Euler on the incremental potential (the variational form of implicit
-Euler), Newton iterations each solved *directly* with a banded Cholesky factorisation of the
-3-DOF-per-node system (half-bandwidth 8), one environment per thread: O(N) per solve, the same
-complexity as BeamAdapter's block-tridiagonal solver and the direct solver of Deul et al. 2018. Why
+Euler), Newton iterations each solved *directly* with a Cholesky factorisation of the
+3-DOF-per-node system in 3x3 blocks (block-pentadiagonal: bending couples a node with its second
+neighbours), one environment per thread: O(N) per solve, the same complexity as BeamAdapter's
+block-tridiagonal solver and the direct solver of Deul et al. 2018. Block rows keep the previous two
+rows' factors in registers, so the sequential chain of dependent memory reads is short (it was a
+scalar band of half-bandwidth 8 before; the blocks cut a CPU step's solve time, see BENCHMARKS.md). Why
 not XPBD/Gauss-Seidel: at an axial-to-bending stiffness ratio of ~500 per element they converge so
 slowly that the rod goes soft (RODS.md); a direct solve is exact at any stiffness ratio, and backward
 Euler is unconditionally stable, so the 7.5 Hz control step needs sub-steps only to resolve contact.
@@ -241,11 +244,11 @@ class RodSolver:
         self.ch_fext, self.ch_d1, self.ch_dtbar, self.ch_normal, self.ch_qpos = (z((e, n), wp.vec3d) for _ in range(5))
         self.ch_qgap = z((e, n), wp.float64)
         self.tw_grad, self.tw_hess, self.tw_c, self.tw_d = (z((e, n), wp.float64) for _ in range(4))
-        # The per-environment solve runs one thread per environment, so its scratch band and
+        # The per-environment solve runs one thread per environment, so its scratch blocks and
         # right-hand side put the environment index last: a warp's 32 threads then read and write
-        # 32 consecutive words (coalesced on CUDA) at every step of the factorisation.
-        self.band = z((3 * n, K.BAND + 1, e), wp.float64)
-        self.rhs = z((3 * n, e), wp.float64)
+        # consecutive blocks (coalesced on CUDA) at every step of the factorisation.
+        self.diag, self.sub1, self.sub2 = (z((n, e), wp.mat33d) for _ in range(3))
+        self.rhs = z((n, e), wp.vec3d)
         self.settle_mask, self.saved_fault = z(e, wp.int32), z(e, wp.int32)
         self.zero_control = self.make_control()
         self.graphs = GraphCache(dev, enabled=self.config.cuda_graphs)
@@ -539,7 +542,9 @@ class RodSolver:
                     self.ch_normal,
                     self.ch_force0,
                     self.ch_fext,
-                    self.band,
+                    self.diag,
+                    self.sub1,
+                    self.sub2,
                     self.rhs,
                     self.ch_fn,
                 ],
