@@ -13,11 +13,12 @@ algo:
   updates_per_step: 0.05
   batch_size: 128
   agent:
-    # About 1.2e4 updates fit the budget. From alpha = 1 (stEVE's start) at lr 3e-4, the entropy
+    # About 1e4 updates fit the budget. From alpha = 1 (stEVE's start) at lr 3e-4, the entropy
     # coefficient needs ~1.5e4 updates to fall to 0.01, so the policy would stay near-random for the
-    # whole run; start lower and let it adapt faster.
+    # whole run: start at 0.1. Measured on an H200 (BENCHMARKS.md) with alpha_lr 1e-3: 93.2% at 1e5
+    # steps, then alpha had collapsed to 2e-4 and success dipped to 43% at 2e5; hence stEVE's rate.
     alpha_init: 0.1
-    alpha_lr: 1.0e-3
+    alpha_lr: 3.0e-4
 training:
   total_steps: 500000
   time_limit_s: 330            # leaves room for start-up and the final evaluation in 10 minutes
