@@ -49,6 +49,10 @@ class EnvConfig:
     #: (patient, task) pair by the episode's global index (evaluation: equal coverage, and the same
     #: episodes for any number of environments). Starts, targets and scales stay seeded draws.
     episode_schedule: str = "random"
+    #: Draw each environment's next episode ahead of its reset, on the host while the device runs a
+    #: step (the draw is route finding in numpy, ~1 ms an episode). The episodes are the same either
+    #: way; None means on for CUDA (where the draws overlap the GPU's work) and off for the CPU.
+    predraw_episodes: bool | None = None
     reward: RewardConfig = field(default_factory=RewardConfig)
     rod: RodSolverConfig = field(default_factory=RodSolverConfig)
 
@@ -75,6 +79,7 @@ class EnvConfig:
             ("catheter_lag_mm", self.catheter_lag_mm >= 0, ">= 0"),
             ("tip_device", self.tip_device in TIP_DEVICES, f"one of {TIP_DEVICES}"),
             ("episode_schedule", self.episode_schedule in EPISODE_SCHEDULES, f"one of {EPISODE_SCHEDULES}"),
+            ("predraw_episodes", self.predraw_episodes in (None, True, False), "None, True or False"),
         ]
         limit = self.max_start_target_path_mm
         checks.append(

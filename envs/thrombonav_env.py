@@ -37,6 +37,7 @@ episodes for any number of environments E.
 
 from __future__ import annotations
 
+import collections
 import math
 
 import numpy as np
@@ -173,11 +174,18 @@ class ThromboNavEnv(EnvBase):
         self.prev_tip = z(e, 3, dtype=torch.float64)
         self.episode_count = np.zeros(e, dtype=np.int64)
         self.seed_value = 0
+        # Episodes drawn ahead of their reset: env id -> (episode number, draw), and the envs to refill.
+        predraw = self.config.predraw_episodes
+        self.predraw = dev.type == "cuda" if predraw is None else bool(predraw)
+        self._predrawn: dict[int, tuple[int, tuple]] = {}
+        self._predraw_queue: collections.deque[int] = collections.deque()
 
     # ---------------------------------------------------------------------------------- seeding
     def _set_seed(self, seed: int | None) -> int | None:
         self.seed_value = int(seed) if seed is not None else 0
         self.episode_count[:] = 0
+        self._predrawn.clear()
+        self._predraw_queue.clear()
         return seed
 
     def episode_index(self, env_id: int) -> int:
@@ -192,33 +200,50 @@ class ThromboNavEnv(EnvBase):
         return np.random.default_rng([self.seed_value, int(env_id), int(self.episode_count[env_id])])
 
     # ---------------------------------------------------------------------------------- episodes
-    def _draw_episodes(self, env_ids: np.ndarray):
+    def _draw_episode(self, env_id: int) -> tuple:
+        """Env `env_id`'s next episode (a function of the seed, the env and its episode number only):
+        (start, scaled target, target radius, task index, patient index, normalisation box)."""
         cfg = self.config
-        starts, targets_scaled, radii, tasks, patients, boxes = [], [], [], [], [], []
+        rng = self.episode_rng(env_id)
+        if cfg.episode_schedule == "balanced":
+            p, t = balanced_pair(self.episode_index(env_id), len(self.patients), len(self.tasks))
+        else:
+            p, t = int(rng.integers(len(self.patients))), int(rng.integers(len(self.tasks)))
+        task = self.tasks[t]
+        lo, hi = cfg.scale_range
+        width, height = (rng.uniform(lo, hi), rng.uniform(lo, hi)) if cfg.augment else (1.0, 1.0)
+        vasc = self.patients[p]
+        start, target = self._draw_start_target(task, vasc, rng)
+        factors = np.array([width, width, height])
+        # The wire tip starts at the start point: its inserted length is the scaled route length.
+        wire_in = float(np.linalg.norm(np.diff(start.route_mm * factors, axis=0), axis=1).sum())
+        episode_start = EpisodeStart(
+            p, width, height, start.route_mm, max(0.0, wire_in - cfg.catheter_lag_mm), wire_in
+        )
+        box = normalisation_box(self.view.project_np(self._projected_lumen[p] * factors))
+        return episode_start, target.point_mm * factors, target.radius_mm * width, task.index, p, box
+
+    def _draw_episodes(self, env_ids: np.ndarray):
+        draws = []
         for env_id in env_ids:
-            rng = self.episode_rng(env_id)
-            if cfg.episode_schedule == "balanced":
-                p, t = balanced_pair(self.episode_index(env_id), len(self.patients), len(self.tasks))
-            else:
-                p, t = int(rng.integers(len(self.patients))), int(rng.integers(len(self.tasks)))
+            number, draw = self._predrawn.pop(int(env_id), (None, None))
+            if number != self.episode_count[env_id]:
+                draw = self._draw_episode(env_id)
+            draws.append(draw)
             self.episode_count[env_id] += 1
-            task = self.tasks[t]
-            lo, hi = cfg.scale_range
-            width, height = (rng.uniform(lo, hi), rng.uniform(lo, hi)) if cfg.augment else (1.0, 1.0)
-            vasc = self.patients[p]
-            start, target = self._draw_start_target(task, vasc, rng)
-            factors = np.array([width, width, height])
-            # The wire tip starts at the start point: its inserted length is the scaled route length.
-            wire_in = float(np.linalg.norm(np.diff(start.route_mm * factors, axis=0), axis=1).sum())
-            starts.append(
-                EpisodeStart(p, width, height, start.route_mm, max(0.0, wire_in - cfg.catheter_lag_mm), wire_in)
-            )
-            targets_scaled.append(target.point_mm * factors)
-            radii.append(target.radius_mm * width)
-            tasks.append(task.index)
-            patients.append(p)
-            boxes.append(normalisation_box(self.view.project_np(self._projected_lumen[p] * factors)))
-        return starts, np.array(targets_scaled), np.array(radii), tasks, patients, boxes
+        if self.predraw:
+            self._predraw_queue.extend(int(i) for i in env_ids)
+        starts, targets, radii, tasks, patients, boxes = zip(*draws, strict=True) if draws else ([],) * 6
+        return list(starts), np.array(targets), np.array(radii), list(tasks), list(patients), list(boxes)
+
+    def _predraw(self) -> None:
+        """Draw ahead the next episodes of recently reset envs, a few per step (twice the mean reset
+        rate), so that a full reset of every env does not stall the following step."""
+        budget = 2 * math.ceil(self.num_envs / self.config.max_steps) + 8
+        while self._predraw_queue and budget > 0:
+            env_id = self._predraw_queue.popleft()
+            self._predrawn[env_id] = (int(self.episode_count[env_id]), self._draw_episode(env_id))
+            budget -= 1
 
     #: Redraws allowed for `EnvConfig.max_start_target_path_mm` before giving up with an error.
     MAX_START_TARGET_DRAWS = 1000
@@ -337,6 +362,8 @@ class ThromboNavEnv(EnvBase):
         rotation = a64[:, [1, 3]] * math.radians(cfg.rotation_limit_deg_s)
         self.prev_tracking = self._last_tracking
         self.sim.step(translation, rotation, cfg.dt)
+        if self.predraw:
+            self._predraw()  # host work while the device runs the step (CUDA launches are asynchronous)
         self.prev_action = action.clone()
         self.step_count += 1
         tip = self._tip()

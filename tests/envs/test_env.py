@@ -154,6 +154,25 @@ def test_same_seed_same_rollout():
     assert not torch.equal(a[0], c[0])
 
 
+def test_episodes_drawn_ahead_are_the_episodes_drawn_at_reset():
+    # 3-step episodes over 10 steps: every env resets three times, mostly from pre-drawn episodes.
+    def run(predraw):
+        env = make_env(3, seed=5, tasks=("A1", "A3R"), max_steps=3, predraw_episodes=predraw)
+        assert env.predraw is predraw
+        gen = torch.Generator().manual_seed(2)
+        td = env.reset()
+        starts = []
+        for _ in range(10):
+            td["action"] = torch.rand(3, ACTION_DIM, generator=gen) * 2 - 1
+            _, td = env.step_and_maybe_reset(td)
+            starts.append(torch.cat([td["observation"], env.target_mm.float(), env.task_index[:, None].float()], 1))
+        return torch.stack(starts), env
+    drawn_at_reset, _ = run(False)
+    drawn_ahead, env = run(True)
+    assert env._predrawn, "no episode was drawn ahead"
+    assert torch.equal(drawn_at_reset, drawn_ahead), "pre-drawn episodes differ from those drawn at reset"
+
+
 def test_works_with_collector_and_standard_transforms():
     from torchrl.collectors import Collector
     from torchrl.envs import Compose, InitTracker, RewardSum
