@@ -53,22 +53,32 @@ Units: mm, s, kg throughout (see `kernels/devices.py`).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import warp as wp
 
 from kernels import rod_kernels as K
+from kernels.cpu_shards import ShardPool, resolve_threads, shard_bounds, slice_envs, split_by_counts
 from kernels.devices import DeviceSpec, guidewire_035, neuron_max_088
 from kernels.graphs import GraphCache
 from kernels.sdf import SignedDistanceField
 
 CATHETER, WIRE = 0, 1
+#: Fewest environments per CPU shard: below it a shard's kernels are too short to pay for its launches.
+MIN_ENVS_PER_SHARD = 2
 
 
 @dataclass(frozen=True)
 class RodSolverConfig:
-    """Numerical and contact parameters; every value validated on construction."""
+    """Numerical and contact parameters; every value validated on construction.
+
+    `cpu_threads` matters on CPU devices only. Warp runs a CPU kernel on one core, so the solver
+    splits the batch into contiguous shards of environments and steps each shard from its own
+    thread (see `RodSolver`): 0 = one thread per available core (at most
+    `kernels.cpu_shards.MAX_AUTO_THREADS`), 1 = no sharding, N = N threads. Results are bitwise the
+    same for every value, since each environment's arithmetic is its own.
+    """
 
     substeps: int = 10
     newton_iterations: int = 1
@@ -82,6 +92,7 @@ class RodSolverConfig:
     max_penetration_mm: float = 0.05  # deeper penetration is projected out at the end of each sub-step
     wall_skip_margin_mm: float = 0.5  # nodes provably farther than this from every wall skip the SDF query
     cuda_graphs: bool = True  # on CUDA, replay step and settle as recorded graphs (kernels/graphs.py)
+    cpu_threads: int = 0  # on CPU, threads stepping shards of the batch: 0 = automatic, 1 = off
 
     def __post_init__(self) -> None:
         checks = [
@@ -96,6 +107,11 @@ class RodSolverConfig:
             ("max_node_step_mm", self.max_node_step_mm > 0, "> 0"),
             ("max_penetration_mm", self.max_penetration_mm >= 0, ">= 0"),
             ("wall_skip_margin_mm", self.wall_skip_margin_mm >= 0, ">= 0"),
+            (
+                "cpu_threads",
+                isinstance(self.cpu_threads, int) and not isinstance(self.cpu_threads, bool) and self.cpu_threads >= 0,
+                "an int >= 0 (0 = automatic, 1 = no sharding)",
+            ),
         ]
         for name, ok, valid in checks:
             if not ok:
@@ -218,7 +234,17 @@ def make_scene(insertion_points: np.ndarray, insertion_directions: np.ndarray, d
 
 
 class RodSolver:
-    """Steps a batch of coaxial rod pairs: `step(state, control, scene, dt)` advances in place."""
+    """Steps a batch of coaxial rod pairs: `step(state, control, scene, dt)` advances in place.
+
+    CPU sharding: on a CPU device with `config.cpu_threads` resolving to K > 1 threads (and at least
+    `MIN_ENVS_PER_SHARD` environments per shard), the solver holds K sub-solvers over contiguous
+    environment ranges (`shards`, each with its own scratch arrays) and runs `step`, `substep`,
+    `settle` and `reset` on them from a persistent thread pool, each through views (`wp.array`
+    slices, sharing memory) of the caller's state, control and scene; the wall field and the model
+    are shared. Why: Warp runs a CPU kernel on one core, but `wp.launch` releases the GIL, so the
+    shards' kernels run on separate cores. The environments are independent, so the results are
+    bitwise those of the unsharded solver. The scratch arrays then live in the shards only.
+    """
 
     def __init__(self, model: RodModel, num_envs: int, config: RodSolverConfig | None = None) -> None:
         if num_envs < 1:
@@ -227,6 +253,18 @@ class RodSolver:
         self.config = config or RodSolverConfig()
         self.num_envs = num_envs
         e, n, dev = num_envs, model.num_nodes, model.device
+        #: (start, stop, sub-solver) per CPU shard; empty when the solver steps the whole batch itself.
+        self.shards: list[tuple[int, int, RodSolver]] = []
+        num_shards = 1
+        if dev.is_cpu:
+            num_shards = max(1, min(resolve_threads(self.config.cpu_threads), num_envs // MIN_ENVS_PER_SHARD))
+        if num_shards > 1:
+            single = replace(self.config, cpu_threads=1)
+            self.shards = [(a, b, RodSolver(model, b - a, single)) for a, b in shard_bounds(num_envs, num_shards)]
+            self._pool = ShardPool(num_shards, "rod-shard")
+            self._views: dict[tuple, tuple] = {}
+            wp.load_module(K, device=dev)  # load the kernels here, not racing from the shards' threads
+            return
 
         def z(shape, dtype):
             return wp.zeros(shape, dtype=dtype, device=dev)
@@ -275,6 +313,31 @@ class RodSolver:
             external_force=wp.zeros((e, n), dtype=wp.vec3d, device=dev),
         )
 
+    # ----------------------------------------------------------------------------------- CPU shards
+    def _shard_views(self, *objs) -> list[tuple]:
+        """Per shard, copies of the dataclasses `objs` (state, control, scene) viewing its environments.
+
+        Cached by the identity of the objects' fields, so a step pays no slicing; the cache keeps
+        those fields alive, which keeps their identities unique while cached.
+        """
+        fields_ = tuple(value for obj in objs for value in vars(obj).values())
+        key = tuple(id(value) for value in fields_)
+        entry = self._views.get(key)
+        if entry is None:
+            if len(self._views) >= 8:
+                self._views.clear()
+            views = [tuple(slice_envs(obj, a, b, self.num_envs) for obj in objs) for a, b, _ in self.shards]
+            entry = self._views[key] = (fields_, views)
+        return entry[1]
+
+    def _on_shards(self, method: str, views: list[tuple], *args_per_shard) -> None:
+        """Call `shard_solver.method(*views[k], *args[k])` for every shard k, in parallel."""
+
+        def run(k: int) -> None:
+            getattr(self.shards[k][2], method)(*views[k], *(arg[k] for arg in args_per_shard))
+
+        self._pool.run(run)
+
     # ----------------------------------------------------------------------------------- reset
     def reset(
         self,
@@ -290,6 +353,8 @@ class RodSolver:
         Twist, velocities, contact forces and fault flags of those environments are cleared.
         """
         mask = np.asarray(env_mask, dtype=bool)
+        if mask.shape != (self.num_envs,):
+            raise ValueError(f"reset: env_mask has shape {mask.shape}; expected ({self.num_envs},)")
         idx = np.flatnonzero(mask)
         if len(routes) != len(idx) or np.asarray(inserted_mm).shape != (len(idx), 2):
             raise ValueError(
@@ -303,6 +368,17 @@ class RodSolver:
                 f"reset: inserted lengths {ins[bad[0]].tolist()} of env {int(idx[bad[0]])} outside "
                 f"[0, {self.model.max_inserted_np.round(1).tolist()}] mm"
             )
+        if self.shards:  # each shard resets its own masked environments (and re-places all of its own)
+            counts = [int(mask[a:b].sum()) for a, b, _ in self.shards]
+            masks = [mask[a:b] for a, b, _ in self.shards]
+            self._on_shards(
+                "reset",
+                self._shard_views(state, scene),
+                masks,
+                split_by_counts(list(routes), counts),
+                split_by_counts(ins, counts),
+            )
+            return
         m = max(2, max(len(r) for r in routes)) if routes else 2
         route = np.zeros((len(idx), m, 3))  # compact: one row per environment being reset
         arc = np.zeros((len(idx), m))
@@ -324,27 +400,28 @@ class RodSolver:
         fault[idx] = 0
         state.fault.assign(fault)
         md = self.model
-        wp.launch(
-            K.place_along_route,
-            dim=(len(idx), md.num_nodes),
-            inputs=[
-                md.node_s,
-                md.lengths,
-                md.n_cath,
-                wp.array(idx.astype(np.int32), dtype=wp.int32, device=dev),
-                wp.array(route, dtype=wp.vec3d, device=dev),
-                wp.array(arc, dtype=wp.float64, device=dev),
-                wp.array(count, dtype=wp.int32, device=dev),
-                state.inserted,
-                state.x,
-                state.v,
-                state.phi,
-                state.contact_force,
-                state.node_class,
-                state.wall_qgap,
-            ],
-            device=dev,
-        )
+        if len(idx):  # a shard may have none of the masked environments
+            wp.launch(
+                K.place_along_route,
+                dim=(len(idx), md.num_nodes),
+                inputs=[
+                    md.node_s,
+                    md.lengths,
+                    md.n_cath,
+                    wp.array(idx.astype(np.int32), dtype=wp.int32, device=dev),
+                    wp.array(route, dtype=wp.vec3d, device=dev),
+                    wp.array(arc, dtype=wp.float64, device=dev),
+                    wp.array(count, dtype=wp.int32, device=dev),
+                    state.inserted,
+                    state.x,
+                    state.v,
+                    state.phi,
+                    state.contact_force,
+                    state.node_class,
+                    state.wall_qgap,
+                ],
+                device=dev,
+            )
         self.feed_vel.zero_()
         self._place(state, scene)
 
@@ -357,8 +434,18 @@ class RodSolver:
         launches read the mask from a persistent array, so on CUDA they replay as one graph.
         """
         mask = np.asarray(env_mask, dtype=bool)
+        if mask.shape != (self.num_envs,):
+            raise ValueError(f"settle: env_mask has shape {mask.shape}; expected ({self.num_envs},)")
         if substeps <= 0 or not mask.any():
             return
+        if self.shards:  # every shard runs, even one without masked environments (as the whole batch does)
+            masks = [mask[a:b] for a, b, _ in self.shards]
+            substeps_, dts = [substeps] * len(self.shards), [dt] * len(self.shards)
+            self._on_shards("_settle", self._shard_views(state, scene), masks, substeps_, dts)
+            return
+        self._settle(state, scene, mask, substeps, dt)
+
+    def _settle(self, state: RodState, scene: RodScene, mask: np.ndarray, substeps: int, dt: float) -> None:
         self.settle_mask.assign(mask.astype(np.int32))
         key = ("settle", int(substeps), float(dt))
         self.graphs.run(key, (state, scene), lambda: self._settle_launches(state, scene, substeps, dt))
@@ -431,6 +518,10 @@ class RodSolver:
         )
 
     def substep(self, state: RodState, control: RodControl, scene: RodScene, dt: float) -> None:
+        """One backward-Euler sub-step of `dt` seconds (`step` runs `config.substeps` of them)."""
+        if self.shards:
+            self._on_shards("substep", self._shard_views(state, control, scene), [dt] * len(self.shards))
+            return
         md, cfg, e, n, dev = self.model, self.config, self.num_envs, self.model.num_nodes, self.model.device
         dt64 = wp.float64(dt)
         wp.launch(
@@ -601,8 +692,11 @@ class RodSolver:
         """Advance by `dt` seconds (one environment step) in `config.substeps` sub-steps.
 
         On CUDA (with `config.cuda_graphs`) the whole sub-step loop replays as one recorded graph:
-        no host synchronisation inside a step.
+        no host synchronisation inside a step. On CPU the shards (if any) step in parallel.
         """
+        if self.shards:
+            self._on_shards("step", self._shard_views(state, control, scene), [dt] * len(self.shards))
+            return
         key = ("step", float(dt))
         self.graphs.run(key, (state, control, scene), lambda: self._step_launches(state, control, scene, dt))
 

@@ -9,12 +9,15 @@ side by side in one process:
 
     python scripts/bench_sim.py --device cpu --num-envs 1 16 64 256 --json out.json
 
+`--cpu-threads` sets `RodSolverConfig.cpu_threads` (CPU only: 0 = one shard per core, 1 = one thread).
+
 The JSON is a list of {"device", "num_envs", "env_steps_per_s", "mem_bytes_per_env", "interface", ...}.
 `mem_bytes_per_env` counts the per-environment Warp and torch buffers of the simulator and env;
 the shared wall field (all patients) is reported once as `shared_field_bytes`.
 """
 
 import argparse
+import dataclasses
 import json
 import sys
 import time
@@ -25,6 +28,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import torch  # noqa: E402
 import warp as wp  # noqa: E402
 
+from envs.config import EnvConfig  # noqa: E402
 from envs.io_utils import atomic_write_text  # noqa: E402
 from envs.thrombonav_env import ACTION_DIM, ThromboNavEnv  # noqa: E402
 
@@ -45,12 +49,15 @@ def _sync(device: torch.device) -> None:
     wp.synchronize()
 
 
-def bench(num_envs: int, device: str, steps: int, seed: int) -> list[dict]:
-    env = ThromboNavEnv(batch_size=[num_envs], device=device, seed=seed)
+def bench(num_envs: int, device: str, steps: int, seed: int, cpu_threads: int = 0) -> list[dict]:
+    base = EnvConfig()
+    config = dataclasses.replace(base, rod=dataclasses.replace(base.rod, cpu_threads=cpu_threads))
+    env = ThromboNavEnv(batch_size=[num_envs], device=device, config=config, seed=seed)
     sim = env.sim
     gen = torch.Generator(device=env.device).manual_seed(seed)
     mem = (
         _array_bytes(sim.solver)
+        + sum(_array_bytes(shard) for _, _, shard in sim.solver.shards)  # CPU shards' scratch
         + _array_bytes(sim.state)
         + _array_bytes(sim.control)
         + _array_bytes(sim)
@@ -95,6 +102,8 @@ def bench(num_envs: int, device: str, steps: int, seed: int) -> list[dict]:
                 "mem_bytes_per_env": int(mem),
                 "shared_field_bytes": int(field_bytes),
                 "substeps": env.config.rod.substeps,
+                "cpu_threads": cpu_threads,
+                "cpu_shards": len(sim.solver.shards) or 1,
                 "reset_all_s": round(reset_s, 3),
                 "steps_timed": steps,
             }
@@ -108,19 +117,25 @@ def main() -> int:
     parser.add_argument("--num-envs", type=int, nargs="+", default=[1, 16, 64, 256])
     parser.add_argument("--steps", type=int, default=20, help="timed steps per batch size")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--cpu-threads", type=int, default=0, help="RodSolverConfig.cpu_threads: 0 = automatic, 1 = no sharding"
+    )
     parser.add_argument("--json", type=Path)
     args = parser.parse_args()
     if any(n < 1 for n in args.num_envs) or args.steps < 1:
         parser.error(f"--num-envs values and --steps must be >= 1 (got {args.num_envs}, {args.steps})")
+    if args.cpu_threads < 0:
+        parser.error(f"--cpu-threads must be >= 0 (0 = automatic), got {args.cpu_threads}")
     rows = []
     for n in args.num_envs:
-        rows += bench(n, args.device, args.steps, args.seed)
+        rows += bench(n, args.device, args.steps, args.seed, args.cpu_threads)
         r, w = rows[-2], rows[-1]
         overhead = 1.0 - w["env_steps_per_s"] / r["env_steps_per_s"]
         print(
             f"{r['device']:>22s}  E={n:6d}  raw {r['env_steps_per_s']:>11.1f}/s"
             f"  torchrl {w['env_steps_per_s']:>11.1f}/s"
-            f"  wrapper overhead {100 * overhead:5.1f}%  {r['mem_bytes_per_env'] / 1024:8.1f} KiB/env",
+            f"  wrapper overhead {100 * overhead:5.1f}%  {r['mem_bytes_per_env'] / 1024:8.1f} KiB/env"
+            f"  shards {r['cpu_shards']}",
             flush=True,
         )
     if args.json:

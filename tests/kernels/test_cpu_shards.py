@@ -1,0 +1,108 @@
+"""CPU sharding of the rod solver (`RodSolverConfig.cpu_threads`): bitwise the unsharded results.
+
+Each environment's arithmetic is independent of the others, so stepping contiguous shards of the
+batch from separate threads must reproduce the single-threaded solver bit for bit: after resets,
+settles, random actions, a fault (frozen environment) and a masked reset mid-run.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from tensordict import TensorDict
+
+import kernels.rod_solver as rod_solver
+from envs.config import EnvConfig
+from envs.thrombonav_env import ThromboNavEnv
+from kernels.cpu_shards import shard_bounds, slice_envs
+from kernels.rod_solver import RodSolverConfig
+
+NUM_ENVS = 6
+STEPS = 20
+FAULT_ENV, FAULT_STEP = 4, 3  # a non-finite tip load makes this environment fault (and freeze) at this step
+RESET_ENVS, RESET_STEP = (1, 4), 12  # then these are reset (the faulted one among them)
+
+
+def _bits(a: np.ndarray) -> bytes:
+    return np.ascontiguousarray(a).tobytes()  # compares NaNs and signed zeros exactly too
+
+
+def _run(threads: int) -> tuple[dict[str, np.ndarray], np.ndarray, list]:
+    """Final state arrays, fault flags after every step, and the shard ranges of one run."""
+    config = EnvConfig(patients=("P01", "P02"), rod=RodSolverConfig(cpu_threads=threads))
+    env = ThromboNavEnv(batch_size=[NUM_ENVS], config=config, seed=3)
+    sim = env.sim
+    shards = [(a, b) for a, b, _ in sim.solver.shards]
+    env.reset()
+    gen = torch.Generator().manual_seed(0)
+    load = np.zeros((NUM_ENVS, sim.model.num_nodes, 3))
+    load[FAULT_ENV, -1] = np.nan  # a non-finite tip load: the environment must fault
+    faults = []
+    for i in range(STEPS):
+        a = torch.rand(NUM_ENVS, 4, generator=gen, dtype=torch.float64) * 2 - 1
+        if i == FAULT_STEP:
+            sim.control.external_force.assign(load)
+        sim.step(a[:, [0, 2]] * 40.0, a[:, [1, 3]] * 3.14159, env.config.dt)
+        if i == FAULT_STEP:
+            sim.control.external_force.zero_()
+        faults.append(sim.state.fault.numpy().copy())
+        if i == RESET_STEP:
+            mask = torch.zeros(NUM_ENVS, 1, dtype=torch.bool)
+            mask[list(RESET_ENVS)] = True
+            env.reset(TensorDict({"_reset": mask}, batch_size=[NUM_ENVS]))
+    state = {name: value.numpy().copy() for name, value in vars(sim.state).items()}
+    return state, np.stack(faults), shards
+
+
+@pytest.fixture(scope="module")
+def unsharded():
+    state, faults, shards = _run(threads=1)
+    assert shards == [], "cpu_threads = 1 must not shard"
+    return state, faults
+
+
+@pytest.mark.parametrize("threads", [2, 3])
+def test_sharded_steps_are_bitwise_the_unsharded_ones(unsharded, threads, monkeypatch):
+    monkeypatch.setattr(rod_solver, "MIN_ENVS_PER_SHARD", 2)  # 3 shards of 2 environments for threads = 3
+    base_state, base_faults = unsharded
+    state, faults, shards = _run(threads)
+    assert shards == shard_bounds(NUM_ENVS, threads), f"expected {threads} shards, got {shards}"
+    # The scenario exercises what it claims: a fault that freezes one environment until its reset.
+    faulted = np.flatnonzero(base_faults[FAULT_STEP])
+    assert faulted.tolist() == [FAULT_ENV], f"expected only env {FAULT_ENV} to fault, got {faulted.tolist()}"
+    assert base_faults[RESET_STEP + 1, FAULT_ENV] == 0, "the masked reset should clear the fault"
+    assert np.array_equal(faults, base_faults), "fault flags differ between sharded and unsharded runs"
+    for name, value in base_state.items():
+        assert _bits(state[name]) == _bits(value), (
+            f"state.{name} differs with {threads} shards: max |diff| {np.abs(state[name] - value).max()}"
+        )
+
+
+@pytest.mark.parametrize("bad", [-1, 1.5, True, "2"])
+def test_bad_cpu_threads_is_refused_by_name(bad):
+    with pytest.raises(ValueError, match=f"cpu_threads = {bad!r}"):
+        RodSolverConfig(cpu_threads=bad)
+
+
+def test_shard_bounds_cover_the_batch_evenly():
+    for num_envs in (1, 2, 7, 64, 257):
+        for k in range(1, min(num_envs, 9) + 1):
+            bounds = shard_bounds(num_envs, k)
+            assert bounds[0][0] == 0 and bounds[-1][1] == num_envs
+            assert all(b0[1] == b1[0] for b0, b1 in zip(bounds, bounds[1:], strict=False))
+            sizes = [b - a for a, b in bounds]
+            assert max(sizes) - min(sizes) <= 1 and min(sizes) >= 1
+    with pytest.raises(ValueError, match="num_shards = 3"):
+        shard_bounds(2, 3)
+
+
+def test_shard_views_refuse_arrays_of_another_batch():
+    from kernels.rod_solver import RodModel, RodSolver
+
+    solver = RodSolver(RodModel(), 4, RodSolverConfig(cpu_threads=1))
+    state = solver.make_state()
+    view = slice_envs(state, 1, 3, 4)
+    assert view.x.shape == (2, state.x.shape[1]) and view.x.ptr == state.x[1:].ptr  # a view, not a copy
+    with pytest.raises(ValueError, match="RodState.x has shape"):
+        slice_envs(state, 0, 2, 5)
