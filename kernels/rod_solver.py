@@ -65,19 +65,25 @@ from kernels.graphs import GraphCache
 from kernels.sdf import SignedDistanceField
 
 CATHETER, WIRE = 0, 1
-#: Fewest environments per CPU shard: below it a shard's kernels are too short to pay for its launches.
+#: Fewest environments per CPU shard. With CPU graphs a step is one GIL-free call per shard, so even
+#: small shards gain; with eager launches (`cpu_graphs = False`) the shards' threads contend for the
+#: GIL at every launch, and a shard pays only from about 8 environments (2 cores: 4 per shard was
+#: slower than one thread).
 MIN_ENVS_PER_SHARD = 2
+MIN_ENVS_PER_SHARD_EAGER = 8
 
 
 @dataclass(frozen=True)
 class RodSolverConfig:
     """Numerical and contact parameters; every value validated on construction.
 
-    `cpu_threads` matters on CPU devices only. Warp runs a CPU kernel on one core, so the solver
-    splits the batch into contiguous shards of environments and steps each shard from its own
-    thread (see `RodSolver`): 0 = one thread per available core (at most
-    `kernels.cpu_shards.MAX_AUTO_THREADS`), 1 = no sharding, N = N threads. Results are bitwise the
-    same for every value, since each environment's arithmetic is its own.
+    CPU devices: `cpu_graphs` replays a step's (and a settle's) ~100 launches as one recorded Warp
+    CPU graph, which removes the Python cost of each launch (most of a small batch's step). Warp
+    runs a CPU kernel on one core, so `cpu_threads` splits the batch into contiguous shards of
+    environments, each stepped from its own thread (see `RodSolver`): 0 = one thread per available
+    core (at most `kernels.cpu_shards.MAX_AUTO_THREADS`), 1 = no sharding, N = N threads. Results
+    are bitwise the same for every combination, since each environment's arithmetic is its own and
+    a graph replays exactly the launches it recorded.
     """
 
     substeps: int = 10
@@ -92,6 +98,7 @@ class RodSolverConfig:
     max_penetration_mm: float = 0.05  # deeper penetration is projected out at the end of each sub-step
     wall_skip_margin_mm: float = 0.5  # nodes provably farther than this from every wall skip the SDF query
     cuda_graphs: bool = True  # on CUDA, replay step and settle as recorded graphs (kernels/graphs.py)
+    cpu_graphs: bool = True  # on CPU, the same with Warp's CPU graphs (no Python cost per launch)
     cpu_threads: int = 0  # on CPU, threads stepping shards of the batch: 0 = automatic, 1 = off
 
     def __post_init__(self) -> None:
@@ -241,9 +248,12 @@ class RodSolver:
     environment ranges (`shards`, each with its own scratch arrays) and runs `step`, `substep`,
     `settle` and `reset` on them from a persistent thread pool, each through views (`wp.array`
     slices, sharing memory) of the caller's state, control and scene; the wall field and the model
-    are shared. Why: Warp runs a CPU kernel on one core, but `wp.launch` releases the GIL, so the
-    shards' kernels run on separate cores. The environments are independent, so the results are
-    bitwise those of the unsharded solver. The scratch arrays then live in the shards only.
+    are shared. Why: Warp runs a CPU kernel on one core, but `wp.launch` and a CPU graph's replay
+    release the GIL, so the shards run on separate cores. The environments are independent, so the
+    results are bitwise those of the unsharded solver. The scratch arrays then live in the shards
+    only. A shard's first step (or settle) of a kind records its graph, and Warp's CPU capture is
+    process-wide, so those first calls run the shards one after another; later ones in parallel.
+    One solver's calls must come from one thread at a time.
     """
 
     def __init__(self, model: RodModel, num_envs: int, config: RodSolverConfig | None = None) -> None:
@@ -257,7 +267,8 @@ class RodSolver:
         self.shards: list[tuple[int, int, RodSolver]] = []
         num_shards = 1
         if dev.is_cpu:
-            num_shards = max(1, min(resolve_threads(self.config.cpu_threads), num_envs // MIN_ENVS_PER_SHARD))
+            per_shard = MIN_ENVS_PER_SHARD if self.config.cpu_graphs else MIN_ENVS_PER_SHARD_EAGER
+            num_shards = max(1, min(resolve_threads(self.config.cpu_threads), num_envs // per_shard))
         if num_shards > 1:
             single = replace(self.config, cpu_threads=1)
             self.shards = [(a, b, RodSolver(model, b - a, single)) for a, b in shard_bounds(num_envs, num_shards)]
@@ -286,7 +297,7 @@ class RodSolver:
         self.rhs = z((3 * n, e), wp.float64)
         self.settle_mask, self.saved_fault = z(e, wp.int32), z(e, wp.int32)
         self.zero_control = self.make_control()
-        self.graphs = GraphCache(dev, enabled=self.config.cuda_graphs)
+        self.graphs = GraphCache(dev, enabled=self.config.cuda_graphs if dev.is_cuda else self.config.cpu_graphs)
 
     # ----------------------------------------------------------------------------------- allocation
     def make_state(self) -> RodState:
@@ -330,12 +341,23 @@ class RodSolver:
             entry = self._views[key] = (fields_, views)
         return entry[1]
 
-    def _on_shards(self, method: str, views: list[tuple], *args_per_shard) -> None:
-        """Call `shard_solver.method(*views[k], *args[k])` for every shard k, in parallel."""
+    def _on_shards(self, method: str, views: list[tuple], *args_per_shard, graph_key=None) -> None:
+        """Call `shard_solver.method(*views[k], *args[k])` for every shard k, in parallel.
+
+        With `graph_key`, the call replays the shards' recorded graphs of that key; if one would
+        record instead (its first call), the shards run one after another: Warp's CPU capture is
+        process-wide, so nothing else may launch while one records (`kernels/graphs.py`).
+        """
 
         def run(k: int) -> None:
             getattr(self.shards[k][2], method)(*views[k], *(arg[k] for arg in args_per_shard))
 
+        if graph_key is not None and any(
+            sub.graphs.will_record(graph_key, views[k]) for k, (_, _, sub) in enumerate(self.shards)
+        ):
+            for k in range(len(self.shards)):
+                run(k)
+            return
         self._pool.run(run)
 
     # ----------------------------------------------------------------------------------- reset
@@ -441,13 +463,18 @@ class RodSolver:
         if self.shards:  # every shard runs, even one without masked environments (as the whole batch does)
             masks = [mask[a:b] for a, b, _ in self.shards]
             substeps_, dts = [substeps] * len(self.shards), [dt] * len(self.shards)
-            self._on_shards("_settle", self._shard_views(state, scene), masks, substeps_, dts)
+            views, key = self._shard_views(state, scene), self._settle_key(substeps, dt)
+            self._on_shards("_settle", views, masks, substeps_, dts, graph_key=key)
             return
         self._settle(state, scene, mask, substeps, dt)
 
+    @staticmethod
+    def _settle_key(substeps: int, dt: float) -> tuple:
+        return ("settle", int(substeps), float(dt))
+
     def _settle(self, state: RodState, scene: RodScene, mask: np.ndarray, substeps: int, dt: float) -> None:
         self.settle_mask.assign(mask.astype(np.int32))
-        key = ("settle", int(substeps), float(dt))
+        key = self._settle_key(substeps, dt)
         self.graphs.run(key, (state, scene), lambda: self._settle_launches(state, scene, substeps, dt))
 
     def _settle_launches(self, state: RodState, scene: RodScene, substeps: int, dt: float) -> None:
@@ -691,13 +718,15 @@ class RodSolver:
     def step(self, state: RodState, control: RodControl, scene: RodScene, dt: float) -> None:
         """Advance by `dt` seconds (one environment step) in `config.substeps` sub-steps.
 
-        On CUDA (with `config.cuda_graphs`) the whole sub-step loop replays as one recorded graph:
-        no host synchronisation inside a step. On CPU the shards (if any) step in parallel.
+        The whole sub-step loop replays as one recorded graph (`config.cuda_graphs` on CUDA, no
+        host synchronisation inside a step; `config.cpu_graphs` on CPU, no Python cost per launch).
+        On CPU the shards (if any) step in parallel.
         """
-        if self.shards:
-            self._on_shards("step", self._shard_views(state, control, scene), [dt] * len(self.shards))
-            return
         key = ("step", float(dt))
+        if self.shards:
+            views = self._shard_views(state, control, scene)
+            self._on_shards("step", views, [dt] * len(self.shards), graph_key=key)
+            return
         self.graphs.run(key, (state, control, scene), lambda: self._step_launches(state, control, scene, dt))
 
     def _step_launches(self, state: RodState, control: RodControl, scene: RodScene, dt: float) -> None:

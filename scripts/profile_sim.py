@@ -47,7 +47,7 @@ def _random_drive(env: ThromboNavEnv, gen: torch.Generator) -> tuple[torch.Tenso
 def kernel_profile(num_envs: int, device: str, steps: int, seed: int) -> list[dict]:
     """Device (or, on CPU, host) time per solver kernel and environment step, CUDA graphs off."""
     base = EnvConfig()
-    config = dataclasses.replace(base, rod=dataclasses.replace(base.rod, cuda_graphs=False))
+    config = dataclasses.replace(base, rod=dataclasses.replace(base.rod, cuda_graphs=False, cpu_graphs=False))
     env = ThromboNavEnv(batch_size=[num_envs], device=device, seed=seed, config=config)
     gen = torch.Generator(device=env.device).manual_seed(seed)
     env.reset()

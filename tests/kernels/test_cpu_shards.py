@@ -1,8 +1,9 @@
-"""CPU sharding of the rod solver (`RodSolverConfig.cpu_threads`): bitwise the unsharded results.
+"""CPU sharding and CPU graphs of the rod solver (`RodSolverConfig.cpu_threads`, `cpu_graphs`).
 
 Each environment's arithmetic is independent of the others, so stepping contiguous shards of the
-batch from separate threads must reproduce the single-threaded solver bit for bit: after resets,
-settles, random actions, a fault (frozen environment) and a masked reset mid-run.
+batch from separate threads, and replaying the launches as recorded Warp CPU graphs, must both
+reproduce the single-threaded eager solver bit for bit: after resets, settles, random actions, a
+fault (a frozen environment) and a masked reset mid-run.
 """
 
 from __future__ import annotations
@@ -28,9 +29,10 @@ def _bits(a: np.ndarray) -> bytes:
     return np.ascontiguousarray(a).tobytes()  # compares NaNs and signed zeros exactly too
 
 
-def _run(threads: int) -> tuple[dict[str, np.ndarray], np.ndarray, list]:
+def _run(threads: int, graphs: bool) -> tuple[dict[str, np.ndarray], np.ndarray, list]:
     """Final state arrays, fault flags after every step, and the shard ranges of one run."""
-    config = EnvConfig(patients=("P01", "P02"), rod=RodSolverConfig(cpu_threads=threads))
+    rod = RodSolverConfig(cpu_threads=threads, cpu_graphs=graphs)
+    config = EnvConfig(patients=("P01", "P02"), rod=rod)
     env = ThromboNavEnv(batch_size=[NUM_ENVS], config=config, seed=3)
     sim = env.sim
     shards = [(a, b) for a, b, _ in sim.solver.shards]
@@ -52,30 +54,37 @@ def _run(threads: int) -> tuple[dict[str, np.ndarray], np.ndarray, list]:
             mask[list(RESET_ENVS)] = True
             env.reset(TensorDict({"_reset": mask}, batch_size=[NUM_ENVS]))
     state = {name: value.numpy().copy() for name, value in vars(sim.state).items()}
+    solvers = [sub for _, _, sub in sim.solver.shards] or [sim.solver]
+    recorded = [len(sub.graphs) for sub in solvers]
+    # One graph each for the step and the settle, per solver: the steps replayed, not ran eagerly.
+    assert recorded == [2 if graphs else 0] * len(solvers), f"graphs recorded per solver: {recorded}"
     return state, np.stack(faults), shards
 
 
 @pytest.fixture(scope="module")
-def unsharded():
-    state, faults, shards = _run(threads=1)
+def unsharded_eager():
+    state, faults, shards = _run(threads=1, graphs=False)
     assert shards == [], "cpu_threads = 1 must not shard"
     return state, faults
 
 
-@pytest.mark.parametrize("threads", [2, 3])
-def test_sharded_steps_are_bitwise_the_unsharded_ones(unsharded, threads, monkeypatch):
-    monkeypatch.setattr(rod_solver, "MIN_ENVS_PER_SHARD", 2)  # 3 shards of 2 environments for threads = 3
-    base_state, base_faults = unsharded
-    state, faults, shards = _run(threads)
-    assert shards == shard_bounds(NUM_ENVS, threads), f"expected {threads} shards, got {shards}"
+@pytest.mark.parametrize(("threads", "graphs"), [(1, True), (2, False), (2, True), (3, True)])
+def test_sharded_and_graph_steps_are_bitwise_the_eager_ones(unsharded_eager, threads, graphs, monkeypatch):
+    for name in ("MIN_ENVS_PER_SHARD", "MIN_ENVS_PER_SHARD_EAGER"):
+        monkeypatch.setattr(rod_solver, name, 2)  # 3 shards of 2 environments for threads = 3
+    base_state, base_faults = unsharded_eager
+    state, faults, shards = _run(threads, graphs)
+    expected = shard_bounds(NUM_ENVS, threads) if threads > 1 else []
+    assert shards == expected, f"expected shards {expected}, got {shards}"
     # The scenario exercises what it claims: a fault that freezes one environment until its reset.
     faulted = np.flatnonzero(base_faults[FAULT_STEP])
     assert faulted.tolist() == [FAULT_ENV], f"expected only env {FAULT_ENV} to fault, got {faulted.tolist()}"
     assert base_faults[RESET_STEP + 1, FAULT_ENV] == 0, "the masked reset should clear the fault"
-    assert np.array_equal(faults, base_faults), "fault flags differ between sharded and unsharded runs"
+    assert np.array_equal(faults, base_faults), "fault flags differ from the unsharded eager run"
     for name, value in base_state.items():
         assert _bits(state[name]) == _bits(value), (
-            f"state.{name} differs with {threads} shards: max |diff| {np.abs(state[name] - value).max()}"
+            f"state.{name} differs with {threads} threads, graphs {graphs}: "
+            f"max |diff| {np.nanmax(np.abs(state[name] - value))}"
         )
 
 
