@@ -9,7 +9,8 @@ side by side in one process:
 
     python scripts/bench_sim.py --device cpu --num-envs 1 16 64 256 --json out.json
 
-`--cpu-threads` sets `RodSolverConfig.cpu_threads` (CPU only: 0 = one shard per core, 1 = one thread).
+`--cpu-threads` sets `RodSolverConfig.cpu_threads` (CPU only: 0 = one shard per core, 1 = one thread);
+`--no-cpu-graphs` launches every kernel from Python instead of replaying Warp CPU graphs (`cpu_graphs`).
 
 The JSON is a list of {"device", "num_envs", "env_steps_per_s", "mem_bytes_per_env", "interface", ...}.
 `mem_bytes_per_env` counts the per-environment Warp and torch buffers of the simulator and env;
@@ -49,9 +50,12 @@ def _sync(device: torch.device) -> None:
     wp.synchronize()
 
 
-def bench(num_envs: int, device: str, steps: int, seed: int, cpu_threads: int = 0) -> list[dict]:
+def bench(
+    num_envs: int, device: str, steps: int, seed: int, cpu_threads: int = 0, cpu_graphs: bool = True
+) -> list[dict]:
     base = EnvConfig()
-    config = dataclasses.replace(base, rod=dataclasses.replace(base.rod, cpu_threads=cpu_threads))
+    rod = dataclasses.replace(base.rod, cpu_threads=cpu_threads, cpu_graphs=cpu_graphs)
+    config = dataclasses.replace(base, rod=rod)
     env = ThromboNavEnv(batch_size=[num_envs], device=device, config=config, seed=seed)
     sim = env.sim
     gen = torch.Generator(device=env.device).manual_seed(seed)
@@ -103,6 +107,7 @@ def bench(num_envs: int, device: str, steps: int, seed: int, cpu_threads: int = 
                 "shared_field_bytes": int(field_bytes),
                 "substeps": env.config.rod.substeps,
                 "cpu_threads": cpu_threads,
+                "cpu_graphs": cpu_graphs,
                 "cpu_shards": len(sim.solver.shards) or 1,
                 "reset_all_s": round(reset_s, 3),
                 "steps_timed": steps,
@@ -120,6 +125,9 @@ def main() -> int:
     parser.add_argument(
         "--cpu-threads", type=int, default=0, help="RodSolverConfig.cpu_threads: 0 = automatic, 1 = no sharding"
     )
+    parser.add_argument(
+        "--cpu-graphs", action=argparse.BooleanOptionalAction, default=True, help="RodSolverConfig.cpu_graphs"
+    )
     parser.add_argument("--json", type=Path)
     args = parser.parse_args()
     if any(n < 1 for n in args.num_envs) or args.steps < 1:
@@ -128,7 +136,7 @@ def main() -> int:
         parser.error(f"--cpu-threads must be >= 0 (0 = automatic), got {args.cpu_threads}")
     rows = []
     for n in args.num_envs:
-        rows += bench(n, args.device, args.steps, args.seed, args.cpu_threads)
+        rows += bench(n, args.device, args.steps, args.seed, args.cpu_threads, args.cpu_graphs)
         r, w = rows[-2], rows[-1]
         overhead = 1.0 - w["env_steps_per_s"] / r["env_steps_per_s"]
         print(
