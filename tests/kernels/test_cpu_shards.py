@@ -115,3 +115,26 @@ def test_shard_views_refuse_arrays_of_another_batch():
     assert view.x.shape == (2, state.x.shape[1]) and view.x.ptr == state.x[1:].ptr  # a view, not a copy
     with pytest.raises(ValueError, match="RodState.x has shape"):
         slice_envs(state, 0, 2, 5)
+
+
+def test_sharded_substeps_without_walls_are_bitwise_the_unsharded_ones(monkeypatch):
+    """`substep` on its own, and a scene without walls (its patient and scale arrays are None)."""
+    from kernels.rod_solver import RodModel, RodSolver, make_scene
+
+    monkeypatch.setattr(rod_solver, "MIN_ENVS_PER_SHARD", 2)
+    model, num_envs = RodModel(), 4
+    directions = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.6, 0.8], [1.0, 1.0, 0.0]])
+    results = []
+    for threads in (1, 2):
+        solver = RodSolver(model, num_envs, RodSolverConfig(cpu_threads=threads))
+        assert len(solver.shards) == (2 if threads == 2 else 0)
+        state, control = solver.make_state(), solver.make_control()
+        scene = make_scene(np.zeros((num_envs, 3)), directions)
+        routes = [np.array([[0.0, 0.0, 0.0], 2000.0 * d / np.linalg.norm(d)]) for d in directions]
+        solver.reset(state, scene, np.ones(num_envs, dtype=bool), routes, np.tile([300.0, 330.0], (num_envs, 1)))
+        control.translation_mm_s.assign(np.tile([10.0, 20.0], (num_envs, 1)))
+        control.rotation_rad_s.assign(np.tile([0.5, -1.0], (num_envs, 1)))
+        for _ in range(3):
+            solver.substep(state, control, scene, 1.0 / 75.0)
+        results.append({name: _bits(value.numpy()) for name, value in vars(state).items()})
+    assert results[0] == results[1]
