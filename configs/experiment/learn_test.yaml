@@ -8,6 +8,10 @@
 # term (-0.01/mm), a small initial entropy coefficient and 0.5 updates per step made it learn.
 # Measured (2-core CPU, seed 0, 32 fixed episodes): success 0.375 trained vs 0.031 random actions,
 # path ratio 0.35 vs -0.13 (a scripted "push forward" policy: 0.84).
+# Learning here is bimodal across seeds, so round-off changes in the simulator move a given seed
+# between the modes. Re-measured 2026-12-17 over seeds 0-6 (success of the final agent): at 0.5
+# updates per step and lr 1e-3, 0.00 0.84 0.91 0.47 0.94 0.50 0.00 (2 of 7 below the test's
+# margin); at 1 update per step and lr 5e-4 (below), 0.91 0.84 0.50 0.91 0.25 0.03 0.81 (1 of 7).
 task: A3R
 env:
   num_envs: 8
@@ -18,13 +22,13 @@ env:
     reward: {step: -0.00015, path: -0.01, target: 1.0}
 algo:
   heatup_steps: 240
-  updates_per_step: 0.5
+  updates_per_step: 1.0
   batch_size: 16
   agent:
     lstm_hidden_size: 32
     head_hidden_sizes: [64, 64]
-    actor_lr: 1.0e-3
-    critic_lr: 1.0e-3
+    actor_lr: 5.0e-4
+    critic_lr: 5.0e-4
     alpha_lr: 1.0e-3
     alpha_init: 0.005
     burn_in: 2

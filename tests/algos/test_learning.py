@@ -11,7 +11,8 @@ from algos.registry import make_agent
 from algos.training import compose_config, env_config_from_config, make_env, train
 
 #: Required lead of the trained agent over random actions on the same episodes: success rate (5 more
-#: successes in 32 episodes) and path ratio. Measured: 0.375 vs 0.031 and 0.35 vs -0.13.
+#: successes in 32 episodes) and path ratio. Measured at seed 0: 0.906 vs 0.031 and 0.87 vs -0.16
+#: (over seeds 0-6 one of seven runs stays below the margin: learn_test.yaml has the numbers).
 SUCCESS_MARGIN = 0.15
 PATH_RATIO_MARGIN = 0.25
 
