@@ -29,10 +29,19 @@ def available_cores() -> int:
     return max(1, os.cpu_count() or 1)
 
 
+def local_processes() -> int:
+    """Processes sharing this machine's cores: a launcher's LOCAL_WORLD_SIZE (torchrun sets it), else 1."""
+    try:
+        return max(1, int(os.environ.get("LOCAL_WORLD_SIZE", "1")))
+    except ValueError:
+        return 1
+
+
 def resolve_threads(requested: int) -> int:
-    """Thread count for a `cpu_threads` setting: 0 = automatic (the available cores, capped)."""
+    """Thread count for a `cpu_threads` setting: 0 = automatic, this process's share of the
+    available cores (data-parallel ranks on one machine split them), capped."""
     if requested == 0:
-        return min(available_cores(), MAX_AUTO_THREADS)
+        return max(1, min(available_cores() // local_processes(), MAX_AUTO_THREADS))
     return requested
 
 

@@ -84,7 +84,8 @@ class RodSolverConfig:
     CPU graph, which removes the Python cost of each launch (most of a small batch's step). Warp
     runs a CPU kernel on one core, so `cpu_threads` splits the batch into contiguous shards of
     environments, each stepped from its own thread (see `RodSolver`): 0 = one thread per available
-    core (at most `kernels.cpu_shards.MAX_AUTO_THREADS`), 1 = no sharding, N = N threads. Results
+    core, divided among the data-parallel ranks of the machine (LOCAL_WORLD_SIZE) and at most
+    `kernels.cpu_shards.MAX_AUTO_THREADS`, 1 = no sharding, N = N threads. Results
     are bitwise the same for every combination, since each environment's arithmetic is its own and
     a graph replays exactly the launches it recorded.
     """

@@ -9,7 +9,7 @@ side by side in one process:
 
     python scripts/bench_sim.py --device cpu --num-envs 1 16 64 256 --json out.json
 
-`--cpu-threads` sets `RodSolverConfig.cpu_threads` (CPU only: 0 = one shard per core, 1 = one thread);
+`--cpu-threads` sets `RodSolverConfig.cpu_threads` (CPU only: 0 = automatic, 1 = one thread);
 `--no-cpu-graphs` launches every kernel from Python instead of replaying Warp CPU graphs (`cpu_graphs`).
 
 The JSON is a list of {"device", "num_envs", "env_steps_per_s", "mem_bytes_per_env", "interface", ...}.

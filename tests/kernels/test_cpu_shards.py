@@ -13,6 +13,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 
+import kernels.cpu_shards as cpu_shards
 import kernels.rod_solver as rod_solver
 from envs.config import EnvConfig
 from envs.thrombonav_env import ThromboNavEnv
@@ -92,6 +93,17 @@ def test_sharded_and_graph_steps_are_bitwise_the_eager_ones(unsharded_eager, thr
 def test_bad_cpu_threads_is_refused_by_name(bad):
     with pytest.raises(ValueError, match=f"cpu_threads = {bad!r}"):
         RodSolverConfig(cpu_threads=bad)
+
+
+def test_automatic_threads_share_the_cores_between_local_ranks(monkeypatch):
+    monkeypatch.setattr(cpu_shards, "available_cores", lambda: 8)
+    monkeypatch.delenv("LOCAL_WORLD_SIZE", raising=False)
+    assert cpu_shards.resolve_threads(0) == 8
+    monkeypatch.setenv("LOCAL_WORLD_SIZE", "4")  # four data-parallel ranks on this machine
+    assert cpu_shards.resolve_threads(0) == 2
+    monkeypatch.setenv("LOCAL_WORLD_SIZE", "16")
+    assert cpu_shards.resolve_threads(0) == 1
+    assert cpu_shards.resolve_threads(3) == 3  # an explicit count is kept
 
 
 def test_shard_bounds_cover_the_batch_evenly():
