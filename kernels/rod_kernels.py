@@ -415,12 +415,16 @@ def coverage(
     lengths: wp.array(dtype=wp.float64),
     inserted: wp.array2d(dtype=wp.float64),
     phi: wp.array2d(dtype=wp.float64),
+    jw_from: int,
 ):
     """Bending stiffness, rest curvature and roll of each device at chain node p.
 
-    Returns (B_cath, kappa_cath, psi_cath, B_wire, kappa_wire, psi_wire, wire_node) where a device
-    that has no bending at this node gets B = 0, and wire_node is the guidewire node that takes
-    the twist coupling (-1 if none).
+    Returns (B_cath, kappa_cath, psi_cath, B_wire, kappa_wire, psi_wire, wire_node, jw) where a
+    device that has no bending at this node gets B = 0, wire_node is the guidewire node that takes
+    the twist coupling (-1 if none), and jw the guidewire segment found under a catheter node.
+    The segment search walks forward from `jw_from`, the previous node's result (chain nodes come
+    in increasing depth, so the walk is a step or two, not a binary search per node); a `jw_from`
+    beyond the answer restarts it from the wire's first node, so any order stays exact.
     """
     bc = F0
     kc = F0
@@ -429,6 +433,7 @@ def coverage(
     kw = F0
     pw = F0
     wnode = int(-1)
+    jw = jw_from
     if g < n_cath:
         if g > 0 and g < n_cath - 1:
             bc = node_EI[g]
@@ -439,7 +444,11 @@ def coverage(
             sw = depth + ow
             lo = n_cath
             hi = n_cath + n_wire
-            jw = wp.clamp(upper_bound(node_s, lo, hi, sw) - 1, lo, hi - 2)
+            jw = wp.clamp(jw_from, lo, hi - 2)
+            if node_s[jw] > sw:
+                jw = lo
+            while jw < hi - 2 and node_s[jw + 1] <= sw:
+                jw += 1
             a = wp.clamp((sw - node_s[jw]) / (node_s[jw + 1] - node_s[jw]), F0, F1)
             if sw < node_s[hi - 1]:
                 bw = node_EI[jw] * (F1 - a) + node_EI[jw + 1] * a
@@ -454,7 +463,7 @@ def coverage(
             kw = node_kappa[g]
             pw = phi[e, g]
             wnode = g
-    return bc, kc, pc, bw, kw, pw, wnode
+    return bc, kc, pc, bw, kw, pw, wnode, jw
 
 
 @wp.func
@@ -529,10 +538,11 @@ def frames_and_twist(
         tw_grad[e, g] = F0
         tw_hess[e, g] = F0
     # Twist coupling: the rest curvature of a device pulls its roll toward the current bending plane.
+    jw = n_cath
     for p in range(1, n - 1):
         g = chain_node(p, c_start, c_count, w_start, n_cath)
-        bc, kc, pc, bw, kw, pw, wnode = coverage(
-            e, p, g, n_cath, n_wire, c_count, ch_depth[e, p], node_s, node_EI, node_kappa, lengths, inserted, phi
+        bc, kc, pc, bw, kw, pw, wnode, jw = coverage(
+            e, p, g, n_cath, n_wire, c_count, ch_depth[e, p], node_s, node_EI, node_kappa, lengths, inserted, phi, jw
         )
         la = ch_len[e, p - 1]
         lb = ch_len[e, p]
@@ -584,10 +594,11 @@ def frames_and_twist(
     for p in range(n):
         ch_B[e, p] = F0
         ch_dtbar[e, p] = wp.vec3d(F0, F0, F0)
+    jw = n_cath
     for p in range(1, n - 1):
         g = chain_node(p, c_start, c_count, w_start, n_cath)
-        bc, kc, pc, bw, kw, pw, wnode = coverage(
-            e, p, g, n_cath, n_wire, c_count, ch_depth[e, p], node_s, node_EI, node_kappa, lengths, inserted, phi
+        bc, kc, pc, bw, kw, pw, wnode, jw = coverage(
+            e, p, g, n_cath, n_wire, c_count, ch_depth[e, p], node_s, node_EI, node_kappa, lengths, inserted, phi, jw
         )
         btot = bc + bw
         if btot > F0:
