@@ -79,7 +79,7 @@ class EnvConfig:
             ("catheter_lag_mm", self.catheter_lag_mm >= 0, ">= 0"),
             ("tip_device", self.tip_device in TIP_DEVICES, f"one of {TIP_DEVICES}"),
             ("episode_schedule", self.episode_schedule in EPISODE_SCHEDULES, f"one of {EPISODE_SCHEDULES}"),
-            ("predraw_episodes", self.predraw_episodes in (None, True, False), "None, True or False"),
+            ("predraw_episodes", isinstance(self.predraw_episodes, bool | None), "None, True or False"),
         ]
         limit = self.max_start_target_path_mm
         checks.append(

@@ -242,7 +242,10 @@ class ThromboNavEnv(EnvBase):
         budget = 2 * math.ceil(self.num_envs / self.config.max_steps) + 8
         while self._predraw_queue and budget > 0:
             env_id = self._predraw_queue.popleft()
-            self._predrawn[env_id] = (int(self.episode_count[env_id]), self._draw_episode(env_id))
+            number = int(self.episode_count[env_id])
+            if self._predrawn.get(env_id, (None,))[0] == number:
+                continue  # queued twice (reset again before its refill): already drawn
+            self._predrawn[env_id] = (number, self._draw_episode(env_id))
             budget -= 1
 
     #: Redraws allowed for `EnvConfig.max_start_target_path_mm` before giving up with an error.

@@ -134,6 +134,8 @@ def test_bad_options_name_the_value():
         EnvConfig(max_steps=0)
     with pytest.raises(ValueError, match="unknown environment option"):
         EnvConfig.from_dict({"max_stepz": 3})
+    with pytest.raises(ValueError, match="predraw_episodes = 1 is invalid; must be None, True or False"):
+        EnvConfig(predraw_episodes=1)
 
 
 def _rollout(seed):
