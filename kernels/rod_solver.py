@@ -123,6 +123,8 @@ class RodSolverConfig:
                 isinstance(self.cpu_threads, int) and not isinstance(self.cpu_threads, bool) and self.cpu_threads >= 0,
                 "an int >= 0 (0 = automatic, 1 = no sharding)",
             ),
+            ("cpu_graphs", isinstance(self.cpu_graphs, bool), "True or False"),
+            ("cuda_graphs", isinstance(self.cuda_graphs, bool), "True or False"),
         ]
         for name, ok, valid in checks:
             if not ok:

@@ -95,6 +95,12 @@ def test_bad_cpu_threads_is_refused_by_name(bad):
         RodSolverConfig(cpu_threads=bad)
 
 
+@pytest.mark.parametrize("name", ["cpu_graphs", "cuda_graphs"])
+def test_graph_switches_must_be_booleans(name):
+    with pytest.raises(ValueError, match=f"{name} = 'yes' is invalid; must be True or False"):
+        RodSolverConfig(**{name: "yes"})
+
+
 def test_automatic_threads_share_the_cores_between_local_ranks(monkeypatch):
     monkeypatch.setattr(cpu_shards, "available_cores", lambda: 8)
     monkeypatch.delenv("LOCAL_WORLD_SIZE", raising=False)
