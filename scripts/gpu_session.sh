@@ -106,8 +106,13 @@ case "$stage" in
       --json "$OUT/profile_sim_cuda.json" 2>&1 | grep -v "^Module\|^Warp\|^   [\"/]\|warn\|USDT"
     ;;
   gpu_short)
-    python3 scripts/pipeline.py experiment=gpu_short hydra.run.dir="$RUNS/gpu_short" "$@" 2>&1 | tail -60
-    cp -r "$RUNS/gpu_short/report" "$OUT/" 2>/dev/null
+    # A limit under the call's, so that whatever finished comes back; re-running this stage on the
+    # same warm machine resumes the unfinished stage (the pipeline caches every stage).
+    timeout "${PIPELINE_LIMIT_S:-560}" python3 scripts/pipeline.py experiment=gpu_short \
+      hydra.run.dir="$RUNS/gpu_short" "$@" 2>&1 | grep -v "^Module\|^Warp\|^   \|warn" | tail -60
+    cp -r "$RUNS/gpu_short/report" "$RUNS/gpu_short/pipeline.json" "$OUT/" 2>/dev/null
+    (cd "$RUNS/gpu_short" && find . -name metrics.csv -o -name stage_done.json \
+      | head -40 | tar czf "$OUT/gpu_short_stages.tgz" -T -) 2>/dev/null
     ;;
   *)
     echo "unknown stage '$stage'; valid: probe, bench, profile, core, bench_tdmpc2, bench_compile, bench_sac_compile, sac_a1, gpu_short" >&2
