@@ -4,7 +4,8 @@ Two profiles per batch size, printed as tables and written as JSON:
 
 - `kernels`: one environment step of the rod solver with CUDA graphs off, under
   `torch.profiler` (which records Warp's kernels too, through CUPTI): device time per kernel and
-  step, largest first. On CPU, Warp's kernels run inside the launch call, so host time is shown.
+  step, largest first. On CPU, Warp's kernels run inside the launch call, so each launch's host time
+  is shown (graphs off, one thread: `cpu_threads` = 1).
 - `wrapper`: `ThromboNavEnv.step_and_maybe_reset` under random actions with graphs on, its parts
   timed with a device synchronisation around each (so the parts add up; the synchronisations
   themselves make the total a little slower than `bench_sim.py`'s), plus the number of
@@ -16,6 +17,7 @@ Two profiles per batch size, printed as tables and written as JSON:
 """
 
 import argparse
+import contextlib
 import dataclasses
 import json
 import sys
@@ -44,10 +46,32 @@ def _random_drive(env: ThromboNavEnv, gen: torch.Generator) -> tuple[torch.Tenso
     return a[:, [0, 2]] * env.config.translation_limit_mm_s, a[:, [1, 3]] * 3.14159
 
 
+@contextlib.contextmanager
+def _timed_launches(totals: dict[str, float]):
+    """Adds the host time of every `wp.launch` to totals[kernel name] (microseconds) while active.
+
+    Only meaningful on CPU, where a launch returns when its kernel has run."""
+    launch = wp.launch
+
+    def timed(kernel, *args, **kwargs):
+        t0 = time.perf_counter()
+        out = launch(kernel, *args, **kwargs)
+        totals[kernel.key] += (time.perf_counter() - t0) * 1e6
+        return out
+
+    wp.launch = timed
+    try:
+        yield
+    finally:
+        wp.launch = launch
+
+
 def kernel_profile(num_envs: int, device: str, steps: int, seed: int) -> list[dict]:
     """Device (or, on CPU, host) time per solver kernel and environment step, CUDA graphs off."""
     base = EnvConfig()
-    config = dataclasses.replace(base, rod=dataclasses.replace(base.rod, cuda_graphs=False, cpu_graphs=False))
+    config = dataclasses.replace(
+        base, rod=dataclasses.replace(base.rod, cuda_graphs=False, cpu_graphs=False, cpu_threads=1)
+    )
     env = ThromboNavEnv(batch_size=[num_envs], device=device, seed=seed, config=config)
     gen = torch.Generator(device=env.device).manual_seed(seed)
     env.reset()
@@ -67,11 +91,10 @@ def kernel_profile(num_envs: int, device: str, steps: int, seed: int) -> list[di
     for event in prof.events():
         if on_cuda and event.device_type == torch.autograd.DeviceType.CUDA:
             totals[event.name] += event.device_time_total  # microseconds
-    if not on_cuda:  # Warp's CPU kernels run within the launch; the profiler sees no kernel events
-        t0 = time.perf_counter()
-        for translation, rotation in drives:
-            env.sim.step(translation, rotation, env.config.dt)
-        totals["(all kernels, host time)"] = (time.perf_counter() - t0) * 1e6
+    if not on_cuda:  # the profiler sees no Warp CPU kernels; each runs inside its launch call, so time that
+        with _timed_launches(totals):
+            for translation, rotation in drives:
+                env.sim.step(translation, rotation, env.config.dt)
     rows = [
         {"num_envs": num_envs, "kernel": name, "ms_per_step": round(us / steps / 1e3, 4)}
         for name, us in sorted(totals.items(), key=lambda kv: -kv[1])
