@@ -146,8 +146,8 @@ def main() -> int:
             f"  shards {r['cpu_shards']}",
             flush=True,
         )
-    if args.json:
-        atomic_write_text(args.json, json.dumps(rows, indent=1) + "\n")
+        if args.json:  # after every batch size, so that a run cut short keeps what it measured
+            atomic_write_text(args.json, json.dumps(rows, indent=1) + "\n")
     return 0
 
 

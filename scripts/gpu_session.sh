@@ -68,17 +68,17 @@ case "$stage" in
     done
     ;;
   core)  # the most measurements one call can hold, most needed first
-    timeout 120 python3 scripts/gpu_check.py --device cuda:0 --skip-cases \
+    timeout 100 python3 scripts/gpu_check.py --device cuda:0 --skip-cases \
       --cpu-reference .device-carry/parity/parity_cpu.npz --save-trajectory "$OUT/parity_cuda.npz" \
       --json "$OUT/gpu_parity.json" 2>&1 | grep -v "^Module\|^Warp\|^   \|warn"
-    timeout 120 python3 scripts/bench_sim.py --device cuda:0 --num-envs 1 1024 4096 16384 32768 --steps 8 \
+    timeout 110 python3 scripts/bench_sim.py --device cuda:0 --num-envs 1 1024 4096 16384 32768 --steps 8 \
       --json "$OUT/bench_sim_cuda.json" 2>&1 | grep -v "^Module\|^Warp\|^ \|warn"
-    timeout 70 python3 scripts/profile_sim.py --device cuda:0 --num-envs 1 4096 --steps 3 \
+    timeout 60 python3 scripts/profile_sim.py --device cuda:0 --num-envs 1 4096 --steps 3 \
       --json "$OUT/profile_sim_cuda.json" 2>&1 | grep -v "^Module\|^Warp\|^   [\"/]\|warn\|USDT"
-    timeout 200 python3 scripts/bench_tdmpc2.py --device cuda --num-envs 1 16 256 1024 4096 --torchrl-max-envs 16 \
+    timeout 170 python3 scripts/bench_tdmpc2.py --device cuda --num-envs 1 16 256 1024 4096 --torchrl-max-envs 16 \
       --train-envs 256 --steps-per-collect 2 --train-batches 1 --repeats 3 \
       --json "$OUT/bench_tdmpc2_cuda.json" 2>&1 | tail -25
-    timeout 70 python3 scripts/gpu_check.py --device cuda:0 --json "$OUT/gpu_check.json" 2>&1 \
+    timeout 60 python3 scripts/gpu_check.py --device cuda:0 --json "$OUT/gpu_check.json" 2>&1 \
       | grep -v "^Module\|^Warp\|^   \|warn" | tail -20
     ;;
   bench_tdmpc2)
