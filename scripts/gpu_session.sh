@@ -6,6 +6,7 @@
 #   bash scripts/gpu_session.sh bench        # parity, simulator, wrapper, soak, CUDA smoke, SAC throughput (~6 min)
 #   bash scripts/gpu_session.sh profile      # parity, simulator to 32768 envs, kernel + wrapper profile, CUDA smoke (~6 min)
 #   bash scripts/gpu_session.sh core         # parity, simulator + wrapper to 32768, profile, TD-MPC2 vs torchrl, cases (one 10-min call)
+#   bash scripts/gpu_session.sh mini         # parity, simulator to 16384, short profile (~3 min: a nearly spent budget)
 #   bash scripts/gpu_session.sh bench_tdmpc2 # TD-MPC2 vs torchrl 0.15's port, eager (one 10-min call)
 #   bash scripts/gpu_session.sh bench_compile  # compiled TD-MPC2 acting and updates (one 10-min call)
 #   bash scripts/gpu_session.sh bench_sac_compile  # compiled SAC updates (~7 min)
@@ -25,7 +26,7 @@ keep_run() {  # copy a run's small artefacts (the device tool brings back a limi
 }
 trap 'tar czf "$OUT/warp_cuda_cache.tgz" .warp_cuda_cache 2>/dev/null' EXIT
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | tee "$OUT/gpu.txt"
-stage=${1:?stage: probe | bench | profile | core | bench_tdmpc2 | bench_compile | bench_sac_compile | sac_a1 | gpu_short}
+stage=${1:?stage: probe | bench | profile | core | mini | bench_tdmpc2 | bench_compile | bench_sac_compile | sac_a1 | gpu_short}
 shift
 case "$stage" in
   probe)
@@ -81,6 +82,15 @@ case "$stage" in
     timeout 60 python3 scripts/gpu_check.py --device cuda:0 --json "$OUT/gpu_check.json" 2>&1 \
       | grep -v "^Module\|^Warp\|^   \|warn" | tail -20
     ;;
+  mini)  # for the last few minutes of a session's device time: the kernel measurements only
+    timeout 75 python3 scripts/gpu_check.py --device cuda:0 --skip-cases \
+      --cpu-reference .device-carry/parity/parity_cpu.npz --save-trajectory "$OUT/parity_cuda.npz" \
+      --json "$OUT/gpu_parity.json" 2>&1 | grep -v "^Module\|^Warp\|^   \|warn"
+    timeout 60 python3 scripts/bench_sim.py --device cuda:0 --num-envs 1 4096 16384 --steps 8 \
+      --json "$OUT/bench_sim_cuda.json" 2>&1 | grep -v "^Module\|^Warp\|^ \|warn"
+    timeout 40 python3 scripts/profile_sim.py --device cuda:0 --num-envs 4096 --steps 3 \
+      --json "$OUT/profile_sim_cuda.json" 2>&1 | grep -v "^Module\|^Warp\|^   [\"/]\|warn\|USDT"
+    ;;
   bench_tdmpc2)
     timeout 560 python3 scripts/bench_tdmpc2.py --device cuda --num-envs 1 16 256 1024 4096 --torchrl-max-envs 64 \
       --train-envs 16 256 --steps-per-collect 2 --train-batches 2 --repeats 5 \
@@ -115,7 +125,7 @@ case "$stage" in
       | head -40 | tar czf "$OUT/gpu_short_stages.tgz" -T -) 2>/dev/null
     ;;
   *)
-    echo "unknown stage '$stage'; valid: probe, bench, profile, core, bench_tdmpc2, bench_compile, bench_sac_compile, sac_a1, gpu_short" >&2
+    echo "unknown stage '$stage'; valid: probe, bench, profile, core, mini, bench_tdmpc2, bench_compile, bench_sac_compile, sac_a1, gpu_short" >&2
     exit 2
     ;;
 esac
