@@ -69,7 +69,9 @@ class TaskEncoder(nn.Module):
     def forward(self, task_index: torch.Tensor) -> torch.Tensor:
         if self.encoding == "embedding":
             return self.embedding(task_index)
-        return nn.functional.one_hot(task_index, self.num_tasks).float()
+        # A comparison, not F.one_hot: that checks the index range on the host, a device sync per call.
+        classes = torch.arange(self.num_tasks, device=task_index.device)
+        return (task_index.unsqueeze(-1) == classes).float()
 
 
 def _concat(*tensors: torch.Tensor) -> torch.Tensor:
