@@ -686,6 +686,93 @@ def right_lower_t_solve(b: wp.mat33d, m: wp.mat33d):
     return wp.mat33d(r0[0], r0[1], r0[2], r1[0], r1[1], r1[2], r2[0], r2[1], r2[2])
 
 
+@wp.func
+def node_term(
+    e: int,
+    p: int,
+    dt: wp.float64,
+    contact_stiffness: wp.float64,
+    friction: wp.float64,
+    friction_speed: wp.float64,
+    velocity_damping: wp.float64,
+    ch_x: wp.array2d(dtype=wp.vec3d),
+    ch_x0: wp.array2d(dtype=wp.vec3d),
+    ch_v0: wp.array2d(dtype=wp.vec3d),
+    ch_mass: wp.array2d(dtype=wp.float64),
+    ch_gap: wp.array2d(dtype=wp.float64),
+    ch_normal: wp.array2d(dtype=wp.vec3d),
+    ch_force0: wp.array2d(dtype=wp.float64),
+    ch_fext: wp.array2d(dtype=wp.vec3d),
+):
+    """Gradient and Hessian of a free chain node's own terms: inertia, external load, wall contact, friction."""
+    eye = wp.identity(n=3, dtype=wp.float64)
+    inv_dt = F1 / dt
+    inv_dt2 = inv_dt * inv_dt
+    damp = F1 / (F1 + velocity_damping * dt)
+    mass = ch_mass[e, p]
+    x_hat = ch_x0[e, p] + ch_v0[e, p] * (dt * damp)
+    grad = (ch_x[e, p] - x_hat) * (mass * inv_dt2) - ch_fext[e, p]
+    hess = eye * (mass * inv_dt2)
+    gap = ch_gap[e, p]
+    nrm = ch_normal[e, p]
+    if gap < F0:
+        grad = grad - nrm * (contact_stiffness * gap)
+        hess = hess + wp.outer(nrm, nrm) * contact_stiffness
+    if ch_force0[e, p] > F0 and friction > F0:
+        # Coulomb friction as implicit viscous drag with the lagged slip speed: it only ever
+        # opposes the new slip (no reversal chatter) and equals mu N while sliding steadily.
+        proj = eye - wp.outer(nrm, nrm)
+        speed = wp.length(proj * ch_v0[e, p])
+        c_fric = friction * ch_force0[e, p] / wp.max(speed, friction_speed)
+        grad = grad + proj * (ch_x[e, p] - ch_x0[e, p]) * (c_fric * inv_dt)
+        hess = hess + proj * (c_fric * inv_dt)
+    return grad, hess
+
+
+@wp.func
+def stretch_term(
+    e: int,
+    p: int,
+    c_start: int,
+    c_count: int,
+    w_start: int,
+    n_cath: int,
+    edge_EA: wp.array(dtype=wp.float64),
+    ch_len: wp.array2d(dtype=wp.float64),
+    ch_x: wp.array2d(dtype=wp.vec3d),
+):
+    """Force on node p and stiffness (projected spring Hessian: never indefinite) of chain edge p -> p + 1."""
+    eye = wp.identity(n=3, dtype=wp.float64)
+    g = chain_node(p + 1, c_start, c_count, w_start, n_cath)
+    ea = edge_EA[g - 1]
+    if g == n_cath + w_start and c_count > 0:
+        ea = edge_EA[n_cath]  # junction segment belongs to the guidewire
+    rest = ch_len[e, p]
+    k_axial = ea / rest
+    d = ch_x[e, p + 1] - ch_x[e, p]
+    ln = wp.max(wp.length(d), wp.float64(1e-9))
+    t = d / ln
+    f = t * (k_axial * (ln - rest))
+    tt = wp.outer(t, t)
+    kmat = (tt + (eye - tt) * wp.max(F0, F1 - rest / ln)) * k_axial
+    return f, kmat
+
+
+@wp.func
+def bending_residual(
+    e: int,
+    p: int,
+    ch_len: wp.array2d(dtype=wp.float64),
+    ch_x: wp.array2d(dtype=wp.vec3d),
+    ch_dtbar: wp.array2d(dtype=wp.vec3d),
+):
+    """Turning-vector residual at hinge p and its coefficients on nodes p - 1, p, p + 1 (energy (B/2)|res|^2)."""
+    ia = F1 / ch_len[e, p - 1]
+    ib = F1 / ch_len[e, p]
+    res = (ch_x[e, p + 1] - ch_x[e, p]) * ib - (ch_x[e, p] - ch_x[e, p - 1]) * ia - ch_dtbar[e, p]
+    return res, wp.vec3d(ia, -(ia + ib), ib)
+
+
 @wp.kernel
 def assemble_and_solve(
     chain_info: wp.array2d(dtype=wp.int32),
@@ -731,45 +818,18 @@ def assemble_and_solve(
         diag[p, e] = zero3
         sub1[p, e] = zero3
         sub2[p, e] = zero3
-    inv_dt = F1 / dt
-    inv_dt2 = inv_dt * inv_dt
-    damp = F1 / (F1 + velocity_damping * dt)
     # Inertia, external load, wall contact and friction (node terms).
     for p in range(n):
         if ch_free[e, p] == 1:
-            mass = ch_mass[e, p]
-            x_hat = ch_x0[e, p] + ch_v0[e, p] * (dt * damp)
-            grad = (ch_x[e, p] - x_hat) * (mass * inv_dt2) - ch_fext[e, p]
-            hess = eye * (mass * inv_dt2)
-            gap = ch_gap[e, p]
-            nrm = ch_normal[e, p]
-            if gap < F0:
-                grad = grad - nrm * (contact_stiffness * gap)
-                hess = hess + wp.outer(nrm, nrm) * contact_stiffness
-            if ch_force0[e, p] > F0 and friction > F0:
-                # Coulomb friction as implicit viscous drag with the lagged slip speed: it only ever
-                # opposes the new slip (no reversal chatter) and equals mu N while sliding steadily.
-                proj = eye - wp.outer(nrm, nrm)
-                speed = wp.length(proj * ch_v0[e, p])
-                c_fric = friction * ch_force0[e, p] / wp.max(speed, friction_speed)
-                grad = grad + proj * (ch_x[e, p] - ch_x0[e, p]) * (c_fric * inv_dt)
-                hess = hess + proj * (c_fric * inv_dt)
+            grad, hess = node_term(
+                e, p, dt, contact_stiffness, friction, friction_speed, velocity_damping,
+                ch_x, ch_x0, ch_v0, ch_mass, ch_gap, ch_normal, ch_force0, ch_fext,
+            )  # fmt: skip
             add_rhs(rhs, e, p, -grad)
             add_block(diag, sub1, sub2, e, p, p, hess)
     # Stretch springs along the chain (projected spring Hessian: never indefinite).
     for p in range(n - 1):
-        g = chain_node(p + 1, c_start, c_count, w_start, n_cath)
-        ea = edge_EA[g - 1]
-        if g == n_cath + w_start and c_count > 0:
-            ea = edge_EA[n_cath]  # junction segment belongs to the guidewire
-        rest = ch_len[e, p]
-        k_axial = ea / rest
-        d = ch_x[e, p + 1] - ch_x[e, p]
-        ln = wp.max(wp.length(d), wp.float64(1e-9))
-        t = d / ln
-        f = t * (k_axial * (ln - rest))
-        tt = wp.outer(t, t)
-        kmat = (tt + (eye - tt) * wp.max(F0, F1 - rest / ln)) * k_axial
+        f, kmat = stretch_term(e, p, c_start, c_count, w_start, n_cath, edge_EA, ch_len, ch_x)
         fa = ch_free[e, p] == 1
         fb = ch_free[e, p + 1] == 1
         if fa:
@@ -782,13 +842,9 @@ def assemble_and_solve(
             add_block(diag, sub1, sub2, e, p + 1, p, -kmat)
     # Bending: quadratic in positions with a lagged rest turning vector (constant Hessian).
     for p in range(1, n - 1):
-        bend = ch_B[e, p]
-        if bend > F0:
-            ia = F1 / ch_len[e, p - 1]
-            ib = F1 / ch_len[e, p]
-            w = bend
-            res = (ch_x[e, p + 1] - ch_x[e, p]) * ib - (ch_x[e, p] - ch_x[e, p - 1]) * ia - ch_dtbar[e, p]
-            coef = wp.vec3d(ia, -(ia + ib), ib)
+        w = ch_B[e, p]
+        if w > F0:
+            res, coef = bending_residual(e, p, ch_len, ch_x, ch_dtbar)
             for a in range(3):
                 na = p - 1 + a
                 if ch_free[e, na] == 1:

@@ -61,6 +61,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import warp as wp
 
+from kernels import parallel_newton as PN
 from kernels import rod_kernels as K
 from kernels.cpu_shards import ShardPool, resolve_threads, shard_bounds, slice_envs, split_by_counts
 from kernels.devices import DeviceSpec, guidewire_035, neuron_max_088
@@ -74,6 +75,8 @@ CATHETER, WIRE = 0, 1
 #: slower than one thread).
 MIN_ENVS_PER_SHARD = 2
 MIN_ENVS_PER_SHARD_EAGER = 8
+#: Ways to solve an environment's Newton system (`RodSolverConfig.linear_solver`).
+LINEAR_SOLVERS = ("sequential", "cyclic_reduction")
 
 
 @dataclass(frozen=True)
@@ -104,6 +107,9 @@ class RodSolverConfig:
     cuda_graphs: bool = True  # on CUDA, replay step and settle as recorded graphs (kernels/graphs.py)
     cpu_graphs: bool = True  # on CPU, the same with Warp's CPU graphs (no Python cost per launch)
     cpu_threads: int = 0  # on CPU, threads stepping shards of the batch: 0 = automatic, 1 = off
+    # Newton system per environment: "sequential" (one thread factorises it, least arithmetic) or
+    # "cyclic_reduction" (row-parallel assembly + block cyclic reduction, `kernels/parallel_newton.py`)
+    linear_solver: str = "sequential"
 
     def __post_init__(self) -> None:
         checks = [
@@ -125,6 +131,7 @@ class RodSolverConfig:
             ),
             ("cpu_graphs", isinstance(self.cpu_graphs, bool), "True or False"),
             ("cuda_graphs", isinstance(self.cuda_graphs, bool), "True or False"),
+            ("linear_solver", self.linear_solver in LINEAR_SOLVERS, f"one of {LINEAR_SOLVERS}"),
         ]
         for name, ok, valid in checks:
             if not ok:
@@ -301,6 +308,11 @@ class RodSolver:
         # consecutive blocks (coalesced on CUDA) at every step of the factorisation.
         self.diag, self.sub1, self.sub2 = (z((n, e), wp.mat33d) for _ in range(3))
         self.rhs = z((n, e), wp.vec3d)
+        if self.config.linear_solver == "cyclic_reduction":  # 6x6 blocks of node pairs (parallel_newton.py)
+            m = (n + 1) // 2
+            self.cr_diag, self.cr_low, self.cr_up = (z((m, e), PN.mat66d) for _ in range(3))
+            self.cr_rhs = z((m, e), PN.vec6d)
+            self.cr_shrink = z(e, wp.float64)
         self.settle_mask, self.saved_fault = z(e, wp.int32), z(e, wp.int32)
         self.zero_control = self.make_control()
         self.graphs = GraphCache(dev, enabled=self.config.cuda_graphs if dev.is_cuda else self.config.cpu_graphs)
@@ -637,40 +649,7 @@ class RodSolver:
         for iteration in range(cfg.newton_iterations):
             if iteration > 0 or scene.walls is None:
                 self._query_walls(state, scene)  # the first iteration reuses the walls seen at the last sub-step's end
-            wp.launch(
-                K.assemble_and_solve,
-                dim=e,
-                inputs=[
-                    self.chain_info,
-                    state.fault,
-                    dt64,
-                    wp.float64(cfg.contact_stiffness),
-                    wp.float64(cfg.friction),
-                    wp.float64(cfg.friction_speed_mm_s),
-                    wp.float64(cfg.velocity_damping),
-                    wp.float64(cfg.max_node_step_mm),
-                    md.edge_EA,
-                    md.n_cath,
-                    self.ch_x,
-                    self.ch_x0,
-                    self.ch_v0,
-                    self.ch_len,
-                    self.ch_mass,
-                    self.ch_free,
-                    self.ch_B,
-                    self.ch_dtbar,
-                    self.ch_gap,
-                    self.ch_normal,
-                    self.ch_force0,
-                    self.ch_fext,
-                    self.diag,
-                    self.sub1,
-                    self.sub2,
-                    self.rhs,
-                    self.ch_fn,
-                ],
-                device=dev,
-            )
+            self._newton_step(state, dt64)
         self._query_walls(state, scene)
         wp.launch(
             K.finish_substep,
@@ -725,6 +704,81 @@ class RodSolver:
                 ],
                 device=dev,
             )
+
+    def _newton_step(self, state: RodState, dt64) -> None:
+        """Assemble and solve one Newton step of the sub-step's incremental potential; move the chain nodes."""
+        md, cfg, e, dev = self.model, self.config, self.num_envs, self.model.device
+        k_c = wp.float64(cfg.contact_stiffness)
+        terms = [
+            dt64,
+            k_c,
+            wp.float64(cfg.friction),
+            wp.float64(cfg.friction_speed_mm_s),
+            wp.float64(cfg.velocity_damping),
+        ]
+        chain = [
+            self.ch_x, self.ch_x0, self.ch_v0, self.ch_len, self.ch_mass, self.ch_free, self.ch_B, self.ch_dtbar,
+            self.ch_gap, self.ch_normal, self.ch_force0, self.ch_fext,
+        ]  # fmt: skip
+        if cfg.linear_solver == "sequential":
+            wp.launch(
+                K.assemble_and_solve,
+                dim=e,
+                inputs=[
+                    self.chain_info,
+                    state.fault,
+                    *terms,
+                    wp.float64(cfg.max_node_step_mm),
+                    md.edge_EA,
+                    md.n_cath,
+                    *chain,
+                    self.diag,
+                    self.sub1,
+                    self.sub2,
+                    self.rhs,
+                    self.ch_fn,
+                ],  # fmt: skip
+                device=dev,
+            )
+            return
+        m = self.cr_rhs.shape[0]
+        cr = [self.cr_diag, self.cr_low, self.cr_up, self.cr_rhs]
+        wp.launch(
+            PN.assemble_pairs,
+            dim=(e, m),
+            inputs=[self.chain_info, state.fault, *terms, md.edge_EA, md.n_cath, *chain, *cr[:2], self.cr_rhs],
+            device=dev,
+        )
+        stride = 1
+        while 2 * stride <= m:
+            wp.launch(PN.cr_reduce, dim=(e, m), inputs=[stride, m, state.fault, *cr], device=dev)
+            stride *= 2
+        while stride >= 1:
+            wp.launch(PN.cr_substitute, dim=(e, m), inputs=[stride, m, state.fault, *cr], device=dev)
+            stride //= 2
+        wp.launch(
+            PN.newton_shrink,
+            dim=e,
+            inputs=[self.chain_info, state.fault, wp.float64(cfg.max_node_step_mm), self.ch_free, self.cr_rhs],
+            outputs=[self.cr_shrink],
+            device=dev,
+        )
+        wp.launch(
+            PN.apply_newton_step,
+            dim=(e, self.model.num_nodes),
+            inputs=[
+                self.chain_info,
+                state.fault,
+                k_c,
+                self.ch_free,
+                self.ch_gap,
+                self.ch_normal,
+                self.cr_rhs,
+                self.cr_shrink,
+            ],  # fmt: skip
+            outputs=[self.ch_x, self.ch_fn],
+            device=dev,
+        )
 
     def step(self, state: RodState, control: RodControl, scene: RodScene, dt: float) -> None:
         """Advance by `dt` seconds (one environment step) in `config.substeps` sub-steps.

@@ -11,6 +11,8 @@ side by side in one process:
 
 `--cpu-threads` sets `RodSolverConfig.cpu_threads` (CPU only: 0 = automatic, 1 = one thread);
 `--no-cpu-graphs` launches every kernel from Python instead of replaying Warp CPU graphs (`cpu_graphs`).
+`--linear-solver` names one or more `RodSolverConfig.linear_solver` values, measured side by side at
+every batch size (e.g. `--linear-solver sequential cyclic_reduction`).
 
 The JSON is a list of {"device", "num_envs", "env_steps_per_s", "mem_bytes_per_env", "interface", ...}.
 `mem_bytes_per_env` counts the per-environment Warp and torch buffers of the simulator and env;
@@ -32,6 +34,7 @@ import warp as wp  # noqa: E402
 from envs.config import EnvConfig  # noqa: E402
 from envs.io_utils import atomic_write_text  # noqa: E402
 from envs.thrombonav_env import ACTION_DIM, ThromboNavEnv  # noqa: E402
+from kernels.rod_solver import LINEAR_SOLVERS  # noqa: E402
 
 
 def _array_bytes(obj) -> int:
@@ -51,10 +54,16 @@ def _sync(device: torch.device) -> None:
 
 
 def bench(
-    num_envs: int, device: str, steps: int, seed: int, cpu_threads: int = 0, cpu_graphs: bool = True
+    num_envs: int,
+    device: str,
+    steps: int,
+    seed: int,
+    cpu_threads: int = 0,
+    cpu_graphs: bool = True,
+    linear_solver: str = "sequential",
 ) -> list[dict]:
     base = EnvConfig()
-    rod = dataclasses.replace(base.rod, cpu_threads=cpu_threads, cpu_graphs=cpu_graphs)
+    rod = dataclasses.replace(base.rod, cpu_threads=cpu_threads, cpu_graphs=cpu_graphs, linear_solver=linear_solver)
     config = dataclasses.replace(base, rod=rod)
     env = ThromboNavEnv(batch_size=[num_envs], device=device, config=config, seed=seed)
     sim = env.sim
@@ -106,6 +115,7 @@ def bench(
                 "mem_bytes_per_env": int(mem),
                 "shared_field_bytes": int(field_bytes),
                 "substeps": env.config.rod.substeps,
+                "linear_solver": linear_solver,
                 "cpu_threads": cpu_threads,
                 "cpu_graphs": cpu_graphs,
                 "cpu_shards": len(sim.solver.shards) or 1,
@@ -128,6 +138,13 @@ def main() -> int:
     parser.add_argument(
         "--cpu-graphs", action=argparse.BooleanOptionalAction, default=True, help="RodSolverConfig.cpu_graphs"
     )
+    parser.add_argument(
+        "--linear-solver",
+        nargs="+",
+        default=["sequential"],
+        choices=LINEAR_SOLVERS,
+        help="RodSolverConfig.linear_solver",
+    )
     parser.add_argument("--json", type=Path)
     args = parser.parse_args()
     if any(n < 1 for n in args.num_envs) or args.steps < 1:
@@ -136,16 +153,22 @@ def main() -> int:
         parser.error(f"--cpu-threads must be >= 0 (0 = automatic), got {args.cpu_threads}")
     rows = []
     for n in args.num_envs:
-        rows += bench(n, args.device, args.steps, args.seed, args.cpu_threads, args.cpu_graphs)
-        r, w = rows[-2], rows[-1]
-        overhead = 1.0 - w["env_steps_per_s"] / r["env_steps_per_s"]
-        print(
-            f"{r['device']:>22s}  E={n:6d}  raw {r['env_steps_per_s']:>11.1f}/s"
-            f"  torchrl {w['env_steps_per_s']:>11.1f}/s"
-            f"  wrapper overhead {100 * overhead:5.1f}%  {r['mem_bytes_per_env'] / 1024:8.1f} KiB/env"
-            f"  shards {r['cpu_shards']}",
-            flush=True,
-        )
+        for solver in args.linear_solver:
+            rows += bench(n, args.device, args.steps, args.seed, args.cpu_threads, args.cpu_graphs, solver)
+            r, w = rows[-2], rows[-1]
+            overhead = 1.0 - w["env_steps_per_s"] / r["env_steps_per_s"]
+            print(
+                f"{r['device']:<22s}  E={n:6d}  raw {r['env_steps_per_s']:>11.1f}/s"
+                f"  torchrl {w['env_steps_per_s']:>11.1f}/s"
+                f"  wrapper overhead {100 * overhead:5.1f}%  {r['mem_bytes_per_env'] / 1024:8.1f} KiB/env"
+                f"  shards {r['cpu_shards']}  {solver}",
+                flush=True,
+            )
+        if len(args.linear_solver) > 1:
+            raw = {row["linear_solver"]: row["env_steps_per_s"] for row in rows[-2 * len(args.linear_solver) :: 2]}
+            base = raw[args.linear_solver[0]]
+            ratios = ", ".join(f"{k} {v / base:.2f}x" for k, v in raw.items())
+            print(f"raw env steps/s relative to {args.linear_solver[0]}: {ratios}")
         if args.json:  # after every batch size, so that a run cut short keeps what it measured
             atomic_write_text(args.json, json.dumps(rows, indent=1) + "\n")
     return 0

@@ -1,0 +1,319 @@
+"""The Newton step of `kernels/rod_kernels.assemble_and_solve`, as parallel work within each environment.
+
+Why. The sequential kernel gives one thread to each environment: it assembles the system and then
+factorises it, 280 block rows one after another. On a GPU the step is therefore latency-bound:
+at E = 4,096 the batch is about one warp per SM, and each thread waits on its own chain of
+dependent loads (BENCHMARKS.md, "Profile"). Here the same linear system is split across threads:
+
+1. `assemble_pairs`, one thread per (environment, pair of chain nodes): each thread builds its two
+   block rows from the terms of the sequential kernel (`node_term`, `stretch_term`,
+   `bending_residual`, added in the same order), so the assembled system is the same.
+2. Block cyclic reduction (Hockney 1965; Heller 1976 for the block form). The system is
+   block-pentadiagonal in 3x3 node blocks, since bending couples a node with its second neighbours.
+   Grouping nodes in pairs makes it block-tridiagonal in 6x6 blocks, M = ceil(nodes / 2) rows.
+   Each level `cr_reduce(s)` eliminates, for every row i with (i + 1) % 2s == 0, its neighbours
+   i - s and i + s by their Schur complements. All of a level's rows run in parallel, and the
+   system stays symmetric positive definite. log2(M) levels leave one row. `cr_substitute(s)`
+   then recovers the eliminated rows, coarsest level first. The one-thread chain of 280 dependent
+   block rows becomes 2 log2(M) = 16 short parallel launches; replayed in a CUDA graph, each costs
+   a few microseconds. The price is about 3x the arithmetic, which is why the CPU keeps the
+   sequential factorisation. `RodSolverConfig.linear_solver` selects the path.
+3. `newton_shrink` and `apply_newton_step`: the trust region (no node moves more than
+   `max_node_step_mm`) and the update of positions and normal forces, as in the sequential kernel.
+
+A row's coupling to the row above it is overwritten when that row is updated. So each reduction
+also saves the pre-update coupling in the slot of the eliminated row below (`cr_up`), which
+substitution reads. Rows at or beyond an environment's chain length are identity rows with a zero
+right-hand side, so every environment solves the same M rows.
+
+The results equal the sequential solve to rounding, not bit for bit: the elimination order
+differs. `tests/kernels/test_parallel_newton.py` checks both against a dense solve and against each
+other. Units as in `kernels/rod_kernels.py`.
+"""
+
+import warp as wp
+
+from kernels.rod_kernels import F0, F1, bending_residual, node_term, stretch_term
+
+wp.set_module_options({"enable_backward": False})
+
+mat66d = wp.types.matrix(shape=(6, 6), dtype=wp.float64)
+vec6d = wp.types.vector(length=6, dtype=wp.float64)
+
+
+@wp.func
+def spd_inverse6(a: mat66d):
+    """Inverse of a symmetric positive definite 6x6 matrix (its lower triangle is read), via Cholesky."""
+    low = mat66d()
+    for j in range(6):
+        d = a[j, j]
+        for k in range(j):
+            d = d - low[j, k] * low[j, k]
+        d = wp.sqrt(wp.max(d, wp.float64(1.0e-300)))
+        low[j, j] = d
+        for i in range(j + 1, 6):
+            t = a[i, j]
+            for k in range(j):
+                t = t - low[i, k] * low[j, k]
+            low[i, j] = t / d
+    inv_low = mat66d()
+    for j in range(6):
+        inv_low[j, j] = F1 / low[j, j]
+        for i in range(j + 1, 6):
+            t = F0
+            for k in range(j, i):
+                t = t - low[i, k] * inv_low[k, j]
+            inv_low[i, j] = t / low[i, i]
+    return wp.transpose(inv_low) * inv_low
+
+
+@wp.func
+def blocks6(a00: wp.mat33d, a01: wp.mat33d, a10: wp.mat33d, a11: wp.mat33d):
+    """The 6x6 matrix [[a00, a01], [a10, a11]]."""
+    m = mat66d()
+    for i in range(3):
+        for j in range(3):
+            m[i, j] = a00[i, j]
+            m[i, j + 3] = a01[i, j]
+            m[i + 3, j] = a10[i, j]
+            m[i + 3, j + 3] = a11[i, j]
+    return m
+
+
+@wp.func
+def assembled_row(
+    e: int,
+    p: int,
+    n: int,
+    c_start: int,
+    c_count: int,
+    w_start: int,
+    n_cath: int,
+    dt: wp.float64,
+    contact_stiffness: wp.float64,
+    friction: wp.float64,
+    friction_speed: wp.float64,
+    velocity_damping: wp.float64,
+    edge_EA: wp.array(dtype=wp.float64),
+    ch_x: wp.array2d(dtype=wp.vec3d),
+    ch_x0: wp.array2d(dtype=wp.vec3d),
+    ch_v0: wp.array2d(dtype=wp.vec3d),
+    ch_len: wp.array2d(dtype=wp.float64),
+    ch_mass: wp.array2d(dtype=wp.float64),
+    ch_free: wp.array2d(dtype=wp.int32),
+    ch_B: wp.array2d(dtype=wp.float64),
+    ch_dtbar: wp.array2d(dtype=wp.vec3d),
+    ch_gap: wp.array2d(dtype=wp.float64),
+    ch_normal: wp.array2d(dtype=wp.vec3d),
+    ch_force0: wp.array2d(dtype=wp.float64),
+    ch_fext: wp.array2d(dtype=wp.vec3d),
+):
+    """Block row p of the Newton system: blocks (p, p), (p, p - 1), (p, p - 2) and the right-hand side.
+
+    The terms are added in the order the sequential kernel adds them. Clamped nodes and rows
+    beyond the chain are identity rows with a zero right-hand side.
+    """
+    eye = wp.identity(n=3, dtype=wp.float64)
+    d = wp.mat33d()
+    s1 = wp.mat33d()
+    s2 = wp.mat33d()
+    r = wp.vec3d()
+    if p >= n:
+        return eye, s1, s2, r
+    if ch_free[e, p] == 0:
+        return eye, s1, s2, r
+    grad, hess = node_term(
+        e, p, dt, contact_stiffness, friction, friction_speed, velocity_damping,
+        ch_x, ch_x0, ch_v0, ch_mass, ch_gap, ch_normal, ch_force0, ch_fext,
+    )  # fmt: skip
+    r = r + (-grad)
+    d = d + hess
+    if p >= 1:  # the edge from the node before: this node is its far end
+        f, kmat = stretch_term(e, p - 1, c_start, c_count, w_start, n_cath, edge_EA, ch_len, ch_x)
+        r = r + (-f)
+        d = d + kmat
+        if ch_free[e, p - 1] == 1:
+            s1 = s1 + (-kmat)
+    if p + 1 < n:  # the edge to the next node
+        f, kmat = stretch_term(e, p, c_start, c_count, w_start, n_cath, edge_EA, ch_len, ch_x)
+        r = r + f
+        d = d + kmat
+    for q in range(p - 1, p + 2):  # hinges whose three nodes include p
+        if q >= 1 and q <= n - 2:
+            w = ch_B[e, q]
+            if w > F0:
+                res, coef = bending_residual(e, q, ch_len, ch_x, ch_dtbar)
+                a = p - q + 1
+                r = r + (-res * (w * coef[a]))
+                for b in range(a + 1):
+                    nb = q - 1 + b
+                    if ch_free[e, nb] == 1:
+                        h = eye * (w * coef[a] * coef[b])
+                        if nb == p:
+                            d = d + h
+                        elif nb == p - 1:
+                            s1 = s1 + h
+                        else:
+                            s2 = s2 + h
+    return d, s1, s2, r
+
+
+@wp.kernel
+def assemble_pairs(
+    chain_info: wp.array2d(dtype=wp.int32),
+    fault: wp.array(dtype=wp.int32),
+    dt: wp.float64,
+    contact_stiffness: wp.float64,
+    friction: wp.float64,
+    friction_speed: wp.float64,
+    velocity_damping: wp.float64,
+    edge_EA: wp.array(dtype=wp.float64),
+    n_cath: int,
+    ch_x: wp.array2d(dtype=wp.vec3d),
+    ch_x0: wp.array2d(dtype=wp.vec3d),
+    ch_v0: wp.array2d(dtype=wp.vec3d),
+    ch_len: wp.array2d(dtype=wp.float64),
+    ch_mass: wp.array2d(dtype=wp.float64),
+    ch_free: wp.array2d(dtype=wp.int32),
+    ch_B: wp.array2d(dtype=wp.float64),
+    ch_dtbar: wp.array2d(dtype=wp.vec3d),
+    ch_gap: wp.array2d(dtype=wp.float64),
+    ch_normal: wp.array2d(dtype=wp.vec3d),
+    ch_force0: wp.array2d(dtype=wp.float64),
+    ch_fext: wp.array2d(dtype=wp.vec3d),
+    cr_diag: wp.array2d(dtype=mat66d),
+    cr_low: wp.array2d(dtype=mat66d),
+    cr_rhs: wp.array2d(dtype=vec6d),
+):
+    """Pair k of chain nodes (2k, 2k + 1) as one 6x6 block row: diagonal, coupling to pair k - 1, rhs."""
+    e, k = wp.tid()
+    if fault[e] != 0:
+        return
+    n = chain_info[e, 0]
+    c_start = chain_info[e, 1]
+    c_count = chain_info[e, 2]
+    w_start = chain_info[e, 3]
+    d0, s10, s20, r0 = assembled_row(
+        e, 2 * k, n, c_start, c_count, w_start, n_cath, dt, contact_stiffness, friction, friction_speed,
+        velocity_damping, edge_EA, ch_x, ch_x0, ch_v0, ch_len, ch_mass, ch_free, ch_B, ch_dtbar, ch_gap,
+        ch_normal, ch_force0, ch_fext,
+    )  # fmt: skip
+    d1, s11, s21, r1 = assembled_row(
+        e, 2 * k + 1, n, c_start, c_count, w_start, n_cath, dt, contact_stiffness, friction, friction_speed,
+        velocity_damping, edge_EA, ch_x, ch_x0, ch_v0, ch_len, ch_mass, ch_free, ch_B, ch_dtbar, ch_gap,
+        ch_normal, ch_force0, ch_fext,
+    )  # fmt: skip
+    cr_diag[k, e] = blocks6(d0, wp.transpose(s11), s11, d1)
+    # Node 2k couples to 2k - 2 (s20) and 2k - 1 (s10); node 2k + 1 only to 2k - 1 (s21).
+    cr_low[k, e] = blocks6(s20, s10, wp.mat33d(), s21)
+    cr_rhs[k, e] = vec6d(r0[0], r0[1], r0[2], r1[0], r1[1], r1[2])
+
+
+@wp.kernel
+def cr_reduce(
+    stride: int,
+    num_rows: int,
+    fault: wp.array(dtype=wp.int32),
+    cr_diag: wp.array2d(dtype=mat66d),
+    cr_low: wp.array2d(dtype=mat66d),
+    cr_up: wp.array2d(dtype=mat66d),
+    cr_rhs: wp.array2d(dtype=vec6d),
+):
+    """One level of cyclic reduction: row i ((i + 1) % 2 stride == 0) absorbs rows i -/+ stride."""
+    e, i = wp.tid()
+    if fault[e] != 0 or (i + 1) % (2 * stride) != 0:
+        return
+    lo = i - stride
+    hi = i + stride
+    low_i = cr_low[i, e]  # coupling (i, lo)
+    cr_up[lo, e] = low_i  # kept for substitution: this slot is overwritten below
+    a = low_i * spd_inverse6(cr_diag[lo, e])
+    diag = cr_diag[i, e] - a * wp.transpose(low_i)
+    rhs = cr_rhs[i, e] - a * cr_rhs[lo, e]
+    new_low = -(a * cr_low[lo, e])  # coupling (i, lo - stride)
+    if hi < num_rows:
+        low_hi = cr_low[hi, e]  # coupling (hi, i)
+        g = wp.transpose(low_hi) * spd_inverse6(cr_diag[hi, e])
+        diag = diag - g * low_hi
+        rhs = rhs - g * cr_rhs[hi, e]
+    cr_diag[i, e] = diag
+    cr_low[i, e] = new_low
+    cr_rhs[i, e] = rhs
+
+
+@wp.kernel
+def cr_substitute(
+    stride: int,
+    num_rows: int,
+    fault: wp.array(dtype=wp.int32),
+    cr_diag: wp.array2d(dtype=mat66d),
+    cr_low: wp.array2d(dtype=mat66d),
+    cr_up: wp.array2d(dtype=mat66d),
+    cr_rhs: wp.array2d(dtype=vec6d),
+):
+    """Solve the rows eliminated at this level from their already solved neighbours (in place in rhs)."""
+    e, j = wp.tid()
+    if fault[e] != 0 or (j + 1) % stride != 0 or (j + 1) % (2 * stride) == 0:
+        return
+    r = cr_rhs[j, e]
+    if j - stride >= 0:
+        r = r - cr_low[j, e] * cr_rhs[j - stride, e]
+    if j + stride < num_rows:
+        r = r - wp.transpose(cr_up[j, e]) * cr_rhs[j + stride, e]
+    cr_rhs[j, e] = spd_inverse6(cr_diag[j, e]) * r
+
+
+@wp.func
+def pair_component(cr_rhs: wp.array2d(dtype=vec6d), e: int, p: int):
+    """The 3-vector of chain node p in the paired solution."""
+    v = cr_rhs[p // 2, e]
+    o = 3 * (p % 2)
+    return wp.vec3d(v[o], v[o + 1], v[o + 2])
+
+
+@wp.kernel
+def newton_shrink(
+    chain_info: wp.array2d(dtype=wp.int32),
+    fault: wp.array(dtype=wp.int32),
+    max_step: wp.float64,
+    ch_free: wp.array2d(dtype=wp.int32),
+    cr_rhs: wp.array2d(dtype=vec6d),
+    shrink: wp.array(dtype=wp.float64),
+):
+    """Trust region: the factor that keeps every free node's step within max_step (the step's direction kept)."""
+    e = wp.tid()
+    if fault[e] != 0:
+        return
+    largest = F0
+    for p in range(chain_info[e, 0]):
+        if ch_free[e, p] == 1:
+            largest = wp.max(largest, wp.length(pair_component(cr_rhs, e, p)))
+    s = F1
+    if largest > max_step:
+        s = max_step / largest
+    shrink[e] = s
+
+
+@wp.kernel
+def apply_newton_step(
+    chain_info: wp.array2d(dtype=wp.int32),
+    fault: wp.array(dtype=wp.int32),
+    contact_stiffness: wp.float64,
+    ch_free: wp.array2d(dtype=wp.int32),
+    ch_gap: wp.array2d(dtype=wp.float64),
+    ch_normal: wp.array2d(dtype=wp.vec3d),
+    cr_rhs: wp.array2d(dtype=vec6d),
+    shrink: wp.array(dtype=wp.float64),
+    ch_x: wp.array2d(dtype=wp.vec3d),
+    ch_fn: wp.array2d(dtype=wp.float64),
+):
+    """Move each free node by its (shrunk) step; the normal force is the penalty at the new position."""
+    e, p = wp.tid()
+    if fault[e] != 0 or p >= chain_info[e, 0] or ch_free[e, p] == 0:
+        return
+    dx = pair_component(cr_rhs, e, p) * shrink[e]
+    ch_x[e, p] = ch_x[e, p] + dx
+    fn = F0
+    if ch_gap[e, p] < F0:
+        fn = wp.max(F0, -(ch_gap[e, p] - wp.dot(ch_normal[e, p], dx)) * contact_stiffness)
+    ch_fn[e, p] = fn

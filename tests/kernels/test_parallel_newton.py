@@ -1,0 +1,187 @@
+"""The parallel Newton step (`kernels/parallel_newton.py`, `RodSolverConfig.linear_solver = "cyclic_reduction"`).
+
+Checked against a dense solve of the same system (numpy), against the sequential factorisation, and
+through the solver: one environment step, the rod reference cases and a short soak. The two
+solvers agree to rounding, not bit for bit, and contact-rich trajectories amplify rounding fast
+(a 1e-9 mm nudge grows to ~1e-7 mm in one step and to ~1 mm in five; `envs/parity.py`). So the
+trajectory check is one step long, with the first-step tolerance of the GPU parity check.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import numpy as np
+import pytest
+import torch
+import warp as wp
+
+import envs.rod_validation as rod_validation
+import kernels.reference_cases as reference_cases
+from envs.config import EnvConfig
+from envs.soak import run_soak
+from envs.thrombonav_env import ThromboNavEnv
+from kernels import parallel_newton as PN
+from kernels import rod_kernels as K
+from kernels.rod_solver import RodSolverConfig
+
+CR = "cyclic_reduction"
+SOLVE_RTOL = 1e-9  # of the largest step component; float64 with condition numbers ~1e7
+FIRST_STEP_TOLERANCE_MM = 1e-5  # as scripts/gpu_check.py's first parity step
+
+
+def _env(linear_solver: str, num_envs: int = 4) -> ThromboNavEnv:
+    base = EnvConfig(patients=("P01", "P02"))
+    rod = dataclasses.replace(base.rod, cpu_threads=1, linear_solver=linear_solver)
+    return ThromboNavEnv(batch_size=[num_envs], config=dataclasses.replace(base, rod=rod), seed=7)
+
+
+def _push(env: ThromboNavEnv, td, steps: int):
+    for _ in range(steps):
+        td["action"] = torch.tensor([[1.0, 0.0, 1.0, 0.3]] * env.batch_size[0])
+        td = env.step(td)["next"]
+    return td
+
+
+def _system_inputs(solver, fault):
+    cfg = solver.config
+    terms = [
+        wp.float64(1.0 / 75.0),
+        wp.float64(cfg.contact_stiffness),
+        wp.float64(cfg.friction),
+        wp.float64(cfg.friction_speed_mm_s),
+        wp.float64(cfg.velocity_damping),
+    ]
+    chain = [
+        solver.ch_x, solver.ch_x0, solver.ch_v0, solver.ch_len, solver.ch_mass, solver.ch_free, solver.ch_B,
+        solver.ch_dtbar, solver.ch_gap, solver.ch_normal, solver.ch_force0, solver.ch_fext,
+    ]  # fmt: skip
+    return terms, chain
+
+
+def test_cyclic_reduction_solves_the_sequential_system():
+    """On real contact-rich systems: CR = dense solve = sequential Cholesky, to rounding."""
+    env = _env(CR)
+    _push(env, env.reset(), 3)
+    solver, fault = env.sim.solver, env.sim.state.fault
+    e, m = solver.num_envs, solver.cr_rhs.shape[0]
+    terms, chain = _system_inputs(solver, fault)
+    md = solver.model
+    wp.launch(
+        PN.assemble_pairs,
+        dim=(e, m),
+        inputs=[solver.chain_info, fault, *terms, md.edge_EA, md.n_cath, *chain, solver.cr_diag, solver.cr_low],
+        outputs=[solver.cr_rhs],
+    )
+    diag, low, rhs = solver.cr_diag.numpy(), solver.cr_low.numpy(), solver.cr_rhs.numpy()
+    dense_x = []
+    for env_i in range(e):
+        a = np.zeros((6 * m, 6 * m))
+        for k in range(m):
+            a[6 * k : 6 * k + 6, 6 * k : 6 * k + 6] = diag[k, env_i]
+            if k:
+                a[6 * k : 6 * k + 6, 6 * k - 6 : 6 * k] = low[k, env_i]
+                a[6 * k - 6 : 6 * k, 6 * k : 6 * k + 6] = low[k, env_i].T
+        assert np.array_equal(a, a.T), f"env {env_i}: the paired system is not symmetric"
+        assert np.linalg.eigvalsh(a).min() > 0, f"env {env_i}: the paired system is not positive definite"
+        dense_x.append(np.linalg.solve(a, rhs[:, env_i].reshape(-1)))
+    cr = [solver.cr_diag, solver.cr_low, solver.cr_up, solver.cr_rhs]
+    stride = 1
+    while 2 * stride <= m:
+        wp.launch(PN.cr_reduce, dim=(e, m), inputs=[stride, m, fault, *cr])
+        stride *= 2
+    while stride >= 1:
+        wp.launch(PN.cr_substitute, dim=(e, m), inputs=[stride, m, fault, *cr])
+        stride //= 2
+    cr_x = solver.cr_rhs.numpy().transpose(1, 0, 2).reshape(e, -1)
+    no_trust_region = wp.float64(1e30)
+    wp.launch(
+        K.assemble_and_solve,
+        dim=e,
+        inputs=[
+            solver.chain_info,
+            fault,
+            *terms,
+            no_trust_region,
+            md.edge_EA,
+            md.n_cath,
+            *chain,
+            solver.diag,
+            solver.sub1,
+            solver.sub2,
+            solver.rhs,
+            solver.ch_fn,
+        ],  # fmt: skip
+    )
+    seq_x = solver.rhs.numpy().transpose(1, 0, 2).reshape(e, -1)
+    n = solver.chain_info.numpy()[:, 0]
+    for env_i in range(e):
+        ref = dense_x[env_i][: 3 * n[env_i]]
+        scale = np.abs(ref).max()
+        assert scale > 1e-3, f"env {env_i}: a trivial system (largest step {scale} mm) tests nothing"
+        cr_err = np.abs(cr_x[env_i][: 3 * n[env_i]] - ref).max()
+        seq_err = np.abs(seq_x[env_i][: 3 * n[env_i]] - ref).max()
+        assert cr_err <= SOLVE_RTOL * scale, f"env {env_i}: cyclic reduction off the dense solve by {cr_err:.3e} mm"
+        assert seq_err <= SOLVE_RTOL * scale, f"env {env_i}: sequential solve off the paired system by {seq_err:.3e}"
+        assert np.all(dense_x[env_i][3 * n[env_i] :] == 0), "rows beyond the chain must solve to zero"
+
+
+def test_one_step_matches_the_sequential_solver():
+    """From one saved state, an environment step with either solver gives the same chain, to rounding."""
+    env = _env(CR)
+    sim = env.sim
+    sim.solver.config = dataclasses.replace(sim.solver.config, cpu_graphs=False)  # no graph replays a switch
+    sim.solver.graphs.enabled = False
+    _push(env, env.reset(), 2)
+    saved = {name: arr.numpy().copy() for name, arr in vars(sim.state).items()}
+    action = torch.tensor([[40.0, 20.0]] * env.batch_size[0], dtype=torch.float64)
+    spin = torch.tensor([[0.0, 1.0]] * env.batch_size[0], dtype=torch.float64)
+    x = {}
+    for solver in (CR, "sequential"):
+        for name, arr in vars(sim.state).items():
+            arr.assign(saved[name])
+        sim.solver.config = dataclasses.replace(sim.solver.config, linear_solver=solver)
+        sim.step(action, spin, env.config.dt)
+        x[solver] = sim.x.clone()
+    assert not bool(sim.fault.any()), "an environment faulted"
+    moved = (x[CR] - torch.as_tensor(saved["x"])).norm(dim=2).max().item()
+    err = (x[CR] - x["sequential"]).abs().max().item()
+    assert moved > 1.0, f"the step moved no node more than {moved} mm"
+    assert err <= FIRST_STEP_TOLERANCE_MM, f"the solvers' chains differ by {err:.3e} mm after one step"
+
+
+@pytest.fixture
+def cyclic_reduction_default(monkeypatch):
+    """Every RodSolverConfig the reference cases build uses cyclic reduction."""
+    patched = functools.partial(RodSolverConfig, linear_solver=CR)
+    monkeypatch.setattr(reference_cases, "RodSolverConfig", patched)
+    monkeypatch.setattr(rod_validation, "RodSolverConfig", patched)
+
+
+@pytest.mark.parametrize(
+    "case",
+    ["cantilever_small_deflection", "coaxial_overlap_stiffness", "coaxial_wire_leading", "first_bending_frequency"],
+)
+def test_reference_cases_with_cyclic_reduction(cyclic_reduction_default, case):
+    result = reference_cases.BEAM_CASES[case]()
+    assert result.passed, f"{case} with cyclic reduction: error {result.error:.4g} > tolerance {result.tolerance}"
+
+
+def test_channel_and_friction_with_cyclic_reduction(cyclic_reduction_default):
+    for name, case in rod_validation.WALL_CASES.items():
+        result = case()
+        assert result.passed, f"{name} with cyclic reduction: error {result.error:.4g} > tolerance {result.tolerance}"
+
+
+def test_short_soak_with_cyclic_reduction():
+    base = EnvConfig()
+    config = dataclasses.replace(base, rod=dataclasses.replace(base.rod, linear_solver=CR))
+    report = run_soak(num_envs=8, steps=40, seed=1, config=config, check_every=5)
+    assert report.faults == 0 and report.non_finite_steps == 0, report
+    assert report.worst_penetration_mm <= 0.1, report
+
+
+def test_unknown_linear_solver_is_refused():
+    with pytest.raises(ValueError, match="linear_solver.*'lu'.*sequential"):
+        RodSolverConfig(linear_solver="lu")
