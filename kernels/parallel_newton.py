@@ -94,6 +94,7 @@ def assembled_row(
     friction: wp.float64,
     friction_speed: wp.float64,
     velocity_damping: wp.float64,
+    stiffness_damping: wp.float64,
     edge_EA: wp.array(dtype=wp.float64),
     ch_x: wp.array2d(dtype=wp.vec3d),
     ch_x0: wp.array2d(dtype=wp.vec3d),
@@ -128,27 +129,29 @@ def assembled_row(
     )  # fmt: skip
     r = r + (-grad)
     d = d + hess
+    damping = stiffness_damping / dt
     if p >= 1:  # the edge from the node before: this node is its far end
-        f, kmat = stretch_term(e, p - 1, c_start, c_count, w_start, n_cath, edge_EA, ch_len, ch_x)
+        f, kmat = stretch_term(e, p - 1, c_start, c_count, w_start, n_cath, edge_EA, ch_len, ch_x, ch_x0, damping)
         r = r + (-f)
         d = d + kmat
         if ch_free[e, p - 1] == 1:
             s1 = s1 + (-kmat)
     if p + 1 < n:  # the edge to the next node
-        f, kmat = stretch_term(e, p, c_start, c_count, w_start, n_cath, edge_EA, ch_len, ch_x)
+        f, kmat = stretch_term(e, p, c_start, c_count, w_start, n_cath, edge_EA, ch_len, ch_x, ch_x0, damping)
         r = r + f
         d = d + kmat
     for q in range(p - 1, p + 2):  # hinges whose three nodes include p
         if q >= 1 and q <= n - 2:
             w = ch_B[e, q]
             if w > F0:
-                res, coef = bending_residual(e, q, ch_len, ch_x, ch_dtbar)
+                res, coef = bending_residual(e, q, ch_len, ch_x, ch_dtbar, ch_x0, damping)
+                w_hess = w * (F1 + damping)
                 a = p - q + 1
                 r = r + (-res * (w * coef[a]))
                 for b in range(a + 1):
                     nb = q - 1 + b
                     if ch_free[e, nb] == 1:
-                        h = eye * (w * coef[a] * coef[b])
+                        h = eye * (w_hess * coef[a] * coef[b])
                         if nb == p:
                             d = d + h
                         elif nb == p - 1:
@@ -167,6 +170,7 @@ def assemble_pairs(
     friction: wp.float64,
     friction_speed: wp.float64,
     velocity_damping: wp.float64,
+    stiffness_damping: wp.float64,
     edge_EA: wp.array(dtype=wp.float64),
     n_cath: int,
     ch_x: wp.array2d(dtype=wp.vec3d),
@@ -195,13 +199,13 @@ def assemble_pairs(
     w_start = chain_info[e, 3]
     d0, s10, s20, r0 = assembled_row(
         e, 2 * k, n, c_start, c_count, w_start, n_cath, dt, contact_stiffness, friction, friction_speed,
-        velocity_damping, edge_EA, ch_x, ch_x0, ch_v0, ch_len, ch_mass, ch_free, ch_B, ch_dtbar, ch_gap,
-        ch_normal, ch_force0, ch_fext,
+        velocity_damping, stiffness_damping, edge_EA, ch_x, ch_x0, ch_v0, ch_len, ch_mass, ch_free, ch_B,
+        ch_dtbar, ch_gap, ch_normal, ch_force0, ch_fext,
     )  # fmt: skip
     d1, s11, s21, r1 = assembled_row(
         e, 2 * k + 1, n, c_start, c_count, w_start, n_cath, dt, contact_stiffness, friction, friction_speed,
-        velocity_damping, edge_EA, ch_x, ch_x0, ch_v0, ch_len, ch_mass, ch_free, ch_B, ch_dtbar, ch_gap,
-        ch_normal, ch_force0, ch_fext,
+        velocity_damping, stiffness_damping, edge_EA, ch_x, ch_x0, ch_v0, ch_len, ch_mass, ch_free, ch_B,
+        ch_dtbar, ch_gap, ch_normal, ch_force0, ch_fext,
     )  # fmt: skip
     cr_diag[k, e] = blocks6(d0, wp.transpose(s11), s11, d1)
     # Node 2k couples to 2k - 2 (s20) and 2k - 1 (s10); node 2k + 1 only to 2k - 1 (s21).

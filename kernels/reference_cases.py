@@ -286,10 +286,13 @@ def torsion_transmission() -> CaseResult:
     return _result("torsion_transmission", abs(swing - 90.0), 1.0, f"tip plane swung {swing:.3f} deg for 90 deg")
 
 
-def first_bending_frequency() -> CaseResult:
-    """Free vibration of a cantilever: first period within 3% of Euler-Bernoulli (beta_1 L = 1.8751)."""
+def _released_cantilever(config: RodSolverConfig, cycles: float) -> tuple[np.ndarray, np.ndarray, float, float]:
+    """Tip heights of the 100 mm cantilever released from a small static deflection, at period / 400.
+
+    Returns (t, z, omega_1, dt): the first Euler-Bernoulli bending frequency and the step used.
+    """
     wire = _straight_wire()
-    bench = Bench(_parked_catheter(), wire, RodSolverConfig(substeps=1, velocity_damping=0.0))
+    bench = Bench(_parked_catheter(), wire, config)
     length = bench.node_at_depth_zero(WIRE, 100.0)
     bench.insert(0.0, length)
     ei, rho_a = wire.bending_stiffness, wire.linear_density
@@ -300,16 +303,52 @@ def first_bending_frequency() -> CaseResult:
     bench.control.external_force.zero_()
     dt = period / 400
     z = []
-    for _ in range(1000):
+    for _ in range(int(400 * cycles)):
         bench.steps(1, dt)
         z.append(bench.nodes(WIRE)[-1, 2])
-    z = np.asarray(z)
-    t = dt * np.arange(1, len(z) + 1)
+    return dt * np.arange(1, len(z) + 1), np.asarray(z), omega, dt
+
+
+def _zero_crossings(t: np.ndarray, z: np.ndarray) -> np.ndarray:
     idx = np.flatnonzero(np.sign(z[:-1]) != np.sign(z[1:]))
-    crossings = t[idx] - z[idx] * (t[idx + 1] - t[idx]) / (z[idx + 1] - z[idx])
-    measured = 2.0 * float(np.mean(np.diff(crossings)))
+    return t[idx] - z[idx] * (t[idx + 1] - t[idx]) / (z[idx + 1] - z[idx])
+
+
+def first_bending_frequency() -> CaseResult:
+    """Free vibration of a cantilever: first period within 3% of Euler-Bernoulli (beta_1 L = 1.8751)."""
+    t, z, omega, _ = _released_cantilever(RodSolverConfig(substeps=1, velocity_damping=0.0), cycles=2.5)
+    period = 2 * math.pi / omega
+    measured = 2.0 * float(np.mean(np.diff(_zero_crossings(t, z))))
     return _result(
         "first_bending_frequency", abs(measured / period - 1.0), 0.03, f"period {measured:.4f} s vs {period:.4f} s"
+    )
+
+
+#: Rayleigh stiffness damping of the decay case: damping ratio ~0.3 on the first mode.
+RAYLEIGH_BETA_S = 0.1
+
+
+def rayleigh_damping_decay() -> CaseResult:
+    """Released cantilever with stiffness damping beta K v: the first mode's damping ratio zeta = beta omega / 2.
+
+    Measured from the decay of successive tip extrema after the first half cycle (the higher
+    modes, overdamped at this beta, have died out by then): the ratio of consecutive extrema is
+    exp(-pi zeta / sqrt(1 - zeta^2)) for a viscously damped mode. Tolerance 5% on zeta.
+    """
+    config = RodSolverConfig(substeps=1, velocity_damping=0.0, stiffness_damping_s=RAYLEIGH_BETA_S)
+    t, z, omega, _ = _released_cantilever(config, cycles=2.5)
+    expected = RAYLEIGH_BETA_S * omega / 2.0
+    crossings = _zero_crossings(t, z)
+    extrema = [np.max(np.abs(z[(t > a) & (t < b)])) for a, b in zip(crossings[:-1], crossings[1:], strict=True)]
+    if len(extrema) < 2:
+        return _result("rayleigh_damping_decay", float("inf"), 0.05, f"only {len(extrema)} full half cycles")
+    log_dec = float(np.mean(np.log(np.asarray(extrema[:-1]) / np.asarray(extrema[1:]))))
+    measured = log_dec / math.sqrt(math.pi**2 + log_dec**2)
+    return _result(
+        "rayleigh_damping_decay",
+        abs(measured / expected - 1.0),
+        0.05,
+        f"zeta {measured:.4f} vs beta omega / 2 = {expected:.4f} ({len(extrema)} half cycles)",
     )
 
 
@@ -376,6 +415,7 @@ BEAM_CASES: dict[str, Callable[[], CaseResult]] = {
     "precurved_tip_load_and_recover": precurved_tip_load_and_recover,
     "torsion_transmission": torsion_transmission,
     "first_bending_frequency": first_bending_frequency,
+    "rayleigh_damping_decay": rayleigh_damping_decay,
     "coaxial_overlap_stiffness": coaxial_overlap_stiffness,
     "coaxial_wire_leading": coaxial_wire_leading,
 }

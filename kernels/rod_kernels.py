@@ -740,8 +740,15 @@ def stretch_term(
     edge_EA: wp.array(dtype=wp.float64),
     ch_len: wp.array2d(dtype=wp.float64),
     ch_x: wp.array2d(dtype=wp.vec3d),
+    ch_x0: wp.array2d(dtype=wp.vec3d),
+    damping: wp.float64,
 ):
-    """Force on node p and stiffness (projected spring Hessian: never indefinite) of chain edge p -> p + 1."""
+    """Force on node p and stiffness (projected spring Hessian: never indefinite) of chain edge p -> p + 1.
+
+    `damping` = beta / dt adds Rayleigh stiffness-proportional damping (beta K v) as the dissipation
+    potential (damping / 2) |d|^2_K of the sub-step's displacement d: the force gains -damping K d and
+    the stiffness the factor (1 + damping). Zero leaves both unchanged, bit for bit.
+    """
     eye = wp.identity(n=3, dtype=wp.float64)
     g = chain_node(p + 1, c_start, c_count, w_start, n_cath)
     ea = edge_EA[g - 1]
@@ -755,7 +762,8 @@ def stretch_term(
     f = t * (k_axial * (ln - rest))
     tt = wp.outer(t, t)
     kmat = (tt + (eye - tt) * wp.max(F0, F1 - rest / ln)) * k_axial
-    return f, kmat
+    rel = (ch_x[e, p] - ch_x0[e, p]) - (ch_x[e, p + 1] - ch_x0[e, p + 1])
+    return f - kmat * rel * damping, kmat * (F1 + damping)
 
 
 @wp.func
@@ -765,12 +773,23 @@ def bending_residual(
     ch_len: wp.array2d(dtype=wp.float64),
     ch_x: wp.array2d(dtype=wp.vec3d),
     ch_dtbar: wp.array2d(dtype=wp.vec3d),
+    ch_x0: wp.array2d(dtype=wp.vec3d),
+    damping: wp.float64,
 ):
-    """Turning-vector residual at hinge p and its coefficients on nodes p - 1, p, p + 1 (energy (B/2)|res|^2)."""
+    """Turning-vector residual at hinge p and its coefficients on nodes p - 1, p, p + 1 (energy (B/2)|res|^2).
+
+    With `damping` = beta / dt the residual gains damping x (the turning of the sub-step's
+    displacement): the gradient of the Rayleigh dissipation potential, as in `stretch_term`. The
+    caller scales the hinge's Hessian by (1 + damping).
+    """
     ia = F1 / ch_len[e, p - 1]
     ib = F1 / ch_len[e, p]
     res = (ch_x[e, p + 1] - ch_x[e, p]) * ib - (ch_x[e, p] - ch_x[e, p - 1]) * ia - ch_dtbar[e, p]
-    return res, wp.vec3d(ia, -(ia + ib), ib)
+    d_prev = ch_x[e, p - 1] - ch_x0[e, p - 1]
+    d_mid = ch_x[e, p] - ch_x0[e, p]
+    d_next = ch_x[e, p + 1] - ch_x0[e, p + 1]
+    turning = (d_next - d_mid) * ib - (d_mid - d_prev) * ia
+    return res + turning * damping, wp.vec3d(ia, -(ia + ib), ib)
 
 
 @wp.kernel
@@ -782,6 +801,7 @@ def assemble_and_solve(
     friction: wp.float64,
     friction_speed: wp.float64,
     velocity_damping: wp.float64,
+    stiffness_damping: wp.float64,
     max_step: wp.float64,
     edge_EA: wp.array(dtype=wp.float64),
     n_cath: int,
@@ -803,10 +823,15 @@ def assemble_and_solve(
     rhs: wp.array2d(dtype=wp.vec3d),
     ch_fn: wp.array2d(dtype=wp.float64),
 ):
-    """One Newton step of the backward-Euler incremental potential, solved by block-banded Cholesky."""
+    """One Newton step of the backward-Euler incremental potential, solved by block-banded Cholesky.
+
+    `stiffness_damping` is the Rayleigh coefficient beta (s) of the elastic forces (SOFA's
+    rayleighStiffness); the mass-proportional part is `velocity_damping`.
+    """
     e = wp.tid()
     if fault[e] != 0:
         return
+    damping = stiffness_damping / dt
     n = chain_info[e, 0]
     c_start = chain_info[e, 1]
     c_count = chain_info[e, 2]
@@ -829,7 +854,7 @@ def assemble_and_solve(
             add_block(diag, sub1, sub2, e, p, p, hess)
     # Stretch springs along the chain (projected spring Hessian: never indefinite).
     for p in range(n - 1):
-        f, kmat = stretch_term(e, p, c_start, c_count, w_start, n_cath, edge_EA, ch_len, ch_x)
+        f, kmat = stretch_term(e, p, c_start, c_count, w_start, n_cath, edge_EA, ch_len, ch_x, ch_x0, damping)
         fa = ch_free[e, p] == 1
         fb = ch_free[e, p + 1] == 1
         if fa:
@@ -844,7 +869,8 @@ def assemble_and_solve(
     for p in range(1, n - 1):
         w = ch_B[e, p]
         if w > F0:
-            res, coef = bending_residual(e, p, ch_len, ch_x, ch_dtbar)
+            res, coef = bending_residual(e, p, ch_len, ch_x, ch_dtbar, ch_x0, damping)
+            w_hess = w * (F1 + damping)
             for a in range(3):
                 na = p - 1 + a
                 if ch_free[e, na] == 1:
@@ -852,7 +878,7 @@ def assemble_and_solve(
                     for b in range(a + 1):
                         nb = p - 1 + b
                         if ch_free[e, nb] == 1:
-                            add_block(diag, sub1, sub2, e, na, nb, eye * (w * coef[a] * coef[b]))
+                            add_block(diag, sub1, sub2, e, na, nb, eye * (w_hess * coef[a] * coef[b]))
     # Clamped chain nodes: identity rows, zero increment (no other block touches them).
     for p in range(n):
         if ch_free[e, p] == 0:

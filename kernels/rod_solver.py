@@ -32,7 +32,14 @@ rows' factors in registers, so the sequential chain of dependent memory reads is
 scalar band of half-bandwidth 8 before; the blocks cut a CPU step's solve time, see BENCHMARKS.md). Why
 not XPBD/Gauss-Seidel: at an axial-to-bending stiffness ratio of ~500 per element they converge so
 slowly that the rod goes soft (RODS.md); a direct solve is exact at any stiffness ratio, and backward
-Euler is unconditionally stable, so the 7.5 Hz control step needs sub-steps only to resolve contact.
+Euler is unconditionally stable at the 7.5 Hz control step. Stable is not converged, though: with the
+default light damping, how far a pushed device moves in one step still depends on the sub-step count
+at 80 sub-steps (`scripts/study_substeps.py`, BENCHMARKS.md). With SOFA's Rayleigh stiffness damping
+as stEVE's scenes set it (`stiffness_damping_s = 0.2`: the dissipation potential (beta / 2h)|dx|^2_K
+of the elastic terms, contact excluded as SOFA's constraints are) it converges by about 20 sub-steps.
+`linear_solver = "cyclic_reduction"` solves the same Newton system as parallel work within each
+environment (`kernels/parallel_newton.py`), for GPUs, where the one-thread factorisation is
+latency-bound.
 
 Contact: penalty energy (k_c/2) min(0, gap)^2 on every free node against the signed distance field
 (linearised about the current normal, implicit in the solve), then a projection of any penetration
@@ -99,6 +106,7 @@ class RodSolverConfig:
     friction: float = 0.1  # Coulomb coefficient (stEVE's SOFA default)
     friction_speed_mm_s: float = 0.5  # below this sliding speed friction is viscous (regularised stick)
     velocity_damping: float = 1.0  # 1/s, mass-proportional
+    stiffness_damping_s: float = 0.0  # s, Rayleigh stiffness-proportional (beta K v; stEVE's SOFA scenes: 0.2)
     max_speed_mm_s: float = 5e3  # fault bound on any node's speed
     junction_fraction: float = 0.25  # a wire node closer than this x spacing beyond the catheter tip stays slaved
     max_node_step_mm: float = 1.0  # trust region of one Newton step (no node jumps through a wall)
@@ -119,6 +127,7 @@ class RodSolverConfig:
             ("friction", self.friction >= 0, ">= 0"),
             ("friction_speed_mm_s", self.friction_speed_mm_s > 0, "> 0"),
             ("velocity_damping", self.velocity_damping >= 0, ">= 0"),
+            ("stiffness_damping_s", self.stiffness_damping_s >= 0, ">= 0"),
             ("max_speed_mm_s", self.max_speed_mm_s > 0, "> 0"),
             ("junction_fraction", 0 <= self.junction_fraction < 1, "in [0, 1)"),
             ("max_node_step_mm", self.max_node_step_mm > 0, "> 0"),
@@ -715,6 +724,7 @@ class RodSolver:
             wp.float64(cfg.friction),
             wp.float64(cfg.friction_speed_mm_s),
             wp.float64(cfg.velocity_damping),
+            wp.float64(cfg.stiffness_damping_s),
         ]
         chain = [
             self.ch_x, self.ch_x0, self.ch_v0, self.ch_len, self.ch_mass, self.ch_free, self.ch_B, self.ch_dtbar,

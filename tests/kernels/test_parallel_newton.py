@@ -52,6 +52,7 @@ def _system_inputs(solver, fault):
         wp.float64(cfg.friction),
         wp.float64(cfg.friction_speed_mm_s),
         wp.float64(cfg.velocity_damping),
+        wp.float64(cfg.stiffness_damping_s),
     ]
     chain = [
         solver.ch_x, solver.ch_x0, solver.ch_v0, solver.ch_len, solver.ch_mass, solver.ch_free, solver.ch_B,
