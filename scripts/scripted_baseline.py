@@ -1,6 +1,7 @@
 """Success rate of the privileged scripted controller (`envs.scripted`) per task: the yardstick.
 
     python scripts/scripted_baseline.py --episodes 16 --tasks A1 A2L A2R A3L A3R --patients P01
+        [--substeps N]   # rod sub-steps per environment step (default: RodSolverConfig's)
 
 Runs the first N episodes of each task (seed-fixed, the same episodes every agent is evaluated on,
 see `algos.evaluation.evaluate`) with one batched environment per task, and prints per task the
@@ -12,6 +13,7 @@ near 100% (it is mostly pushing), the branch-selecting tasks lower.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import time
@@ -38,10 +40,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--num-envs", type=int, default=16, help="environments stepped as one batch")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--no-augment", action="store_true", help="no width/height scaling of the anatomy")
+    parser.add_argument("--substeps", type=int, default=None, help="rod sub-steps per step (fidelity studies)")
     parser.add_argument("--json", type=Path, default=None, help="also write the summary here")
     args = parser.parse_args(argv)
     if args.episodes < 1 or args.num_envs < 1:
         parser.error("--episodes and --num-envs must be >= 1")
+    if args.substeps is not None and args.substeps < 1:
+        parser.error(f"--substeps must be >= 1, got {args.substeps}")
 
     results = {}
     names = ("episodes", "success", "time_s", "path_ratio", "tip_N", "peak_N")
@@ -49,6 +54,8 @@ def main(argv: list[str] | None = None) -> int:
     print(header)
     for task in args.tasks:
         config = EnvConfig(tasks=(task,), patients=tuple(args.patients), augment=not args.no_augment)
+        if args.substeps is not None:
+            config = dataclasses.replace(config, rod=dataclasses.replace(config.rod, substeps=args.substeps))
         env = ThromboNavEnv(batch_size=[min(args.num_envs, args.episodes)], config=config, seed=args.seed)
         started = time.monotonic()
         summary = evaluate(env, ScriptedController(env), args.episodes, seed=args.seed)[task]
@@ -63,6 +70,7 @@ def main(argv: list[str] | None = None) -> int:
             "patients": args.patients,
             "seed": args.seed,
             "augment": not args.no_augment,
+            "substeps": config.rod.substeps,
             "tasks": results,
         }
         atomic_write_text(args.json, json.dumps(payload, indent=2, allow_nan=True) + "\n")

@@ -1,16 +1,19 @@
 """Long stability soak: random actions in all ten patients at scales 0.7-1.3, auto-resetting.
 
     python scripts/soak.py --device cuda --num-envs 4096 --steps 250   # >= 1e6 environment steps
+    python scripts/soak.py --substeps 5                                # the same at another sub-step count
 Prints a JSON report (faults, non-finite steps, worst wall penetration, time); --json writes it.
 """
 
 import argparse
+import dataclasses
 import json
 import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from envs.config import EnvConfig  # noqa: E402
 from envs.io_utils import atomic_write_text  # noqa: E402
 from envs.soak import run_soak  # noqa: E402
 
@@ -22,11 +25,19 @@ def main() -> int:
     parser.add_argument("--steps", type=int, default=200)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--check-every", type=int, default=10, help="steps between penetration checks")
+    parser.add_argument("--substeps", type=int, default=None, help="rod sub-steps per step (fidelity studies)")
     parser.add_argument("--json", type=Path)
     args = parser.parse_args()
     if args.num_envs < 1 or args.steps < 1:
         parser.error(f"--num-envs and --steps must be >= 1 (got {args.num_envs}, {args.steps})")
-    report = run_soak(args.num_envs, args.steps, device=args.device, seed=args.seed, check_every=args.check_every)
+    if args.substeps is not None and args.substeps < 1:
+        parser.error(f"--substeps must be >= 1, got {args.substeps}")
+    config = EnvConfig()
+    if args.substeps is not None:
+        config = dataclasses.replace(config, rod=dataclasses.replace(config.rod, substeps=args.substeps))
+    report = run_soak(
+        args.num_envs, args.steps, device=args.device, seed=args.seed, config=config, check_every=args.check_every
+    )
     text = json.dumps(report.as_dict(), indent=1)
     print(text)
     if args.json:
