@@ -507,8 +507,8 @@ class RodSolver:
     def _settle_launches(self, state: RodState, scene: RodScene, substeps: int, dt: float) -> None:
         e, dev = self.num_envs, self.model.device
         wp.launch(K.freeze_unmasked, dim=e, inputs=[self.settle_mask, state.fault, self.saved_fault], device=dev)
-        for _ in range(substeps):
-            self.substep(state, self.zero_control, scene, dt)
+        for _ in range(substeps):  # a search for the rest state, not a trajectory: no stiffness damping
+            self.substep(state, self.zero_control, scene, dt, stiffness_damping_s=0.0)
         wp.launch(K.unfreeze_unmasked, dim=e, inputs=[self.settle_mask, state.fault, self.saved_fault], device=dev)
         self.feed_vel.zero_()
         self._place(state, scene)
@@ -573,10 +573,21 @@ class RodSolver:
             device=self.model.device,
         )
 
-    def substep(self, state: RodState, control: RodControl, scene: RodScene, dt: float) -> None:
-        """One backward-Euler sub-step of `dt` seconds (`step` runs `config.substeps` of them)."""
+    def substep(
+        self,
+        state: RodState,
+        control: RodControl,
+        scene: RodScene,
+        dt: float,
+        stiffness_damping_s: float | None = None,
+    ) -> None:
+        """One backward-Euler sub-step of `dt` seconds (`step` runs `config.substeps` of them).
+
+        `stiffness_damping_s` overrides the config's Rayleigh coefficient (`settle` relaxes with none).
+        """
         if self.shards:
-            self._on_shards("substep", self._shard_views(state, control, scene), [dt] * len(self.shards))
+            k = len(self.shards)
+            self._on_shards("substep", self._shard_views(state, control, scene), [dt] * k, [stiffness_damping_s] * k)
             return
         md, cfg, e, n, dev = self.model, self.config, self.num_envs, self.model.num_nodes, self.model.device
         dt64 = wp.float64(dt)
@@ -658,7 +669,7 @@ class RodSolver:
         for iteration in range(cfg.newton_iterations):
             if iteration > 0 or scene.walls is None:
                 self._query_walls(state, scene)  # the first iteration reuses the walls seen at the last sub-step's end
-            self._newton_step(state, dt64)
+            self._newton_step(state, dt64, stiffness_damping_s)
         self._query_walls(state, scene)
         wp.launch(
             K.finish_substep,
@@ -714,9 +725,11 @@ class RodSolver:
                 device=dev,
             )
 
-    def _newton_step(self, state: RodState, dt64) -> None:
+    def _newton_step(self, state: RodState, dt64, stiffness_damping_s: float | None = None) -> None:
         """Assemble and solve one Newton step of the sub-step's incremental potential; move the chain nodes."""
         md, cfg, e, dev = self.model, self.config, self.num_envs, self.model.device
+        if stiffness_damping_s is None:
+            stiffness_damping_s = cfg.stiffness_damping_s
         k_c = wp.float64(cfg.contact_stiffness)
         terms = [
             dt64,
@@ -724,7 +737,7 @@ class RodSolver:
             wp.float64(cfg.friction),
             wp.float64(cfg.friction_speed_mm_s),
             wp.float64(cfg.velocity_damping),
-            wp.float64(cfg.stiffness_damping_s),
+            wp.float64(stiffness_damping_s),
         ]
         chain = [
             self.ch_x, self.ch_x0, self.ch_v0, self.ch_len, self.ch_mass, self.ch_free, self.ch_B, self.ch_dtbar,

@@ -26,3 +26,27 @@ def test_rayleigh_damping_holds_over_several_newton_iterations(monkeypatch):
     )
     result = reference_cases.rayleigh_damping_decay()
     assert result.passed, f"error {result.error:.3g} > tolerance {result.tolerance:g} ({result.detail})"
+
+
+def test_post_reset_relaxation_ignores_stiffness_damping():
+    """Settling seeks the rest state, so the damping (0.2 s time constant) must not slow it: the
+    relaxed starts are bitwise those of an undamped configuration; the first step then differs."""
+    import dataclasses
+
+    import torch
+
+    from envs.config import EnvConfig
+    from envs.thrombonav_env import ThromboNavEnv
+
+    x = {}
+    for beta in (0.0, 0.2):
+        base = EnvConfig(patients=("P01",))
+        config = dataclasses.replace(base, rod=dataclasses.replace(base.rod, stiffness_damping_s=beta))
+        env = ThromboNavEnv(batch_size=[2], config=config, seed=5)
+        td = env.reset()
+        start = env.sim.x.clone()
+        td["action"] = torch.ones(2, 4)
+        env.step(td)
+        x[beta] = (start, env.sim.x.clone())
+    assert torch.equal(x[0.0][0], x[0.2][0]), "the post-reset relaxation depends on stiffness damping"
+    assert not torch.equal(x[0.0][1], x[0.2][1]), "stiffness damping had no effect on a step"
