@@ -8,6 +8,8 @@ the state (a tiny displacement gives a tiny change), the property that makes dev
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import torch
 
@@ -29,10 +31,16 @@ def parity_actions() -> np.ndarray:
 SENSITIVITY_EPS_MM = 1e-9
 
 
-def run_parity(device: str, perturb_mm: float = 0.0, steps: int = PARITY_STEPS) -> tuple[np.ndarray, np.ndarray]:
+def run_parity(
+    device: str, perturb_mm: float = 0.0, steps: int = PARITY_STEPS, rod_options: dict | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """Wire tips (steps, 4, 3) and final nodes of the parity scenario; optionally with every node
-    displaced by `perturb_mm` (seeded) after the reset, to measure how fast contact amplifies it."""
-    env = ThromboNavEnv(batch_size=[4], device=device, config=EnvConfig(patients=("P01", "P02")), seed=7)
+    displaced by `perturb_mm` (seeded) after the reset, to measure how fast contact amplifies it, and
+    with `RodSolverConfig` values changed (`rod_options`, e.g. the parallel solver paths)."""
+    config = EnvConfig(patients=("P01", "P02"))
+    if rod_options:
+        config = dataclasses.replace(config, rod=dataclasses.replace(config.rod, **rod_options))
+    env = ThromboNavEnv(batch_size=[4], device=device, config=config, seed=7)
     td = env.reset()
     if perturb_mm:
         noise = torch.randn(env.sim.x.shape, generator=torch.Generator().manual_seed(0), dtype=env.sim.x.dtype)

@@ -490,6 +490,159 @@ def edge_bending_stiffness(
     return wire_EI
 
 
+@wp.func
+def twist_coupling(
+    e: int,
+    p: int,
+    g: int,
+    n_cath: int,
+    n_wire: int,
+    c_count: int,
+    first_free: int,
+    node_s: wp.array(dtype=wp.float64),
+    node_EI: wp.array(dtype=wp.float64),
+    node_kappa: wp.array(dtype=wp.float64),
+    lengths: wp.array(dtype=wp.float64),
+    inserted: wp.array2d(dtype=wp.float64),
+    phi: wp.array2d(dtype=wp.float64),
+    ch_x: wp.array2d(dtype=wp.vec3d),
+    ch_depth: wp.array2d(dtype=wp.float64),
+    ch_len: wp.array2d(dtype=wp.float64),
+    ch_d1: wp.array2d(dtype=wp.vec3d),
+    jw_from: int,
+):
+    """Pull of the rest curvature on the roll at chain node p: (gradient drop, Hessian) of device node g
+    and of guidewire node `wire_node`, each zero where that device has no rest curvature here.
+
+    Returns (grad_c, hess_c, active_c, wire_node, grad_w, hess_w, active_w, jw); `tw_grad` loses grad_*
+    and `tw_hess` gains hess_* (see `coverage` for wire_node and jw).
+    """
+    bc, kc, pc, bw, kw, pw, wnode, jw = coverage(
+        e, p, g, n_cath, n_wire, c_count, ch_depth[e, p], node_s, node_EI, node_kappa, lengths, inserted, phi, jw_from
+    )
+    la = ch_len[e, p - 1]
+    lb = ch_len[e, p]
+    lbar = dual_length(ch_len, e, p, first_free)
+    dt_lin = (ch_x[e, p + 1] - ch_x[e, p]) / lb - (ch_x[e, p] - ch_x[e, p - 1]) / la
+    t_in = wp.normalize(ch_x[e, p] - ch_x[e, p - 1])
+    fd1 = ch_d1[e, p - 1]
+    fd2 = wp.cross(t_in, fd1)
+    a1 = wp.dot(dt_lin, fd1)
+    a2 = wp.dot(dt_lin, fd2)
+    grad_c = F0
+    hess_c = F0
+    active_c = int(0)
+    if kc != F0 and bc > F0:
+        c = bc / lbar * wp.sin(kc * lbar)
+        grad_c = c * (-a1 * wp.sin(pc) + a2 * wp.cos(pc))
+        hess_c = c * (a1 * wp.cos(pc) + a2 * wp.sin(pc))
+        active_c = 1
+    grad_w = F0
+    hess_w = F0
+    active_w = int(0)
+    if kw != F0 and bw > F0 and wnode >= 0:
+        c = bw / lbar * wp.sin(kw * lbar)
+        grad_w = c * (-a1 * wp.sin(pw) + a2 * wp.cos(pw))
+        hess_w = c * (a1 * wp.cos(pw) + a2 * wp.sin(pw))
+        active_w = 1
+    return grad_c, hess_c, active_c, wnode, grad_w, hess_w, active_w, jw
+
+
+@wp.func
+def twist_newton_step(
+    e: int,
+    dev: int,
+    n_cath: int,
+    n_wire: int,
+    node_s: wp.array(dtype=wp.float64),
+    edge_GJ: wp.array(dtype=wp.float64),
+    lengths: wp.array(dtype=wp.float64),
+    inserted: wp.array2d(dtype=wp.float64),
+    phi: wp.array2d(dtype=wp.float64),
+    tw_grad: wp.array2d(dtype=wp.float64),
+    tw_hess: wp.array2d(dtype=wp.float64),
+    tw_c: wp.array2d(dtype=wp.float64),
+    tw_d: wp.array2d(dtype=wp.float64),
+):
+    """One projected-Newton step of one device's twist chain (tridiagonal, Thomas algorithm), in place in phi."""
+    lo, hi = device_range(dev, n_cath, n_wire)
+    outside = lengths[dev] - inserted[e, dev]
+    j0 = upper_bound(node_s, lo, hi, outside)  # first node inside the patient
+    if j0 < hi and j0 > lo:
+        for j in range(j0, hi):
+            k_prev = edge_GJ[j - 1] / (node_s[j] - node_s[j - 1])
+            k_next = F0
+            if j < hi - 1:
+                k_next = edge_GJ[j] / (node_s[j + 1] - node_s[j])
+            grad = k_prev * (phi[e, j] - phi[e, j - 1]) + tw_grad[e, j]
+            if j < hi - 1:
+                grad = grad - k_next * (phi[e, j + 1] - phi[e, j])
+            diag = k_prev + k_next + wp.max(tw_hess[e, j], F0)
+            sub = -k_prev
+            cp_prev = F0
+            dp_prev = F0
+            if j > j0:
+                cp_prev = tw_c[e, j - 1]
+                dp_prev = tw_d[e, j - 1]
+            denom = diag - sub * cp_prev
+            tw_c[e, j] = -k_next / denom
+            tw_d[e, j] = (-grad - sub * dp_prev) / denom
+        step = F0
+        for jj in range(hi - j0):
+            j = hi - 1 - jj
+            step = tw_d[e, j] - tw_c[e, j] * step
+            phi[e, j] = phi[e, j] + step
+
+
+@wp.func
+def rest_turning(
+    e: int,
+    p: int,
+    g: int,
+    n_cath: int,
+    n_wire: int,
+    c_start: int,
+    c_count: int,
+    first_free: int,
+    node_s: wp.array(dtype=wp.float64),
+    node_EI: wp.array(dtype=wp.float64),
+    node_kappa: wp.array(dtype=wp.float64),
+    lengths: wp.array(dtype=wp.float64),
+    inserted: wp.array2d(dtype=wp.float64),
+    phi: wp.array2d(dtype=wp.float64),
+    ch_x: wp.array2d(dtype=wp.vec3d),
+    ch_depth: wp.array2d(dtype=wp.float64),
+    ch_len: wp.array2d(dtype=wp.float64),
+    ch_d1: wp.array2d(dtype=wp.vec3d),
+    jw_from: int,
+):
+    """Combined bending stiffness B and rest turning vector at interior chain node p (B = 0: no bending).
+
+    Returns (B, dtbar, jw).
+    """
+    bc, kc, pc, bw, kw, pw, wnode, jw = coverage(
+        e, p, g, n_cath, n_wire, c_count, ch_depth[e, p], node_s, node_EI, node_kappa, lengths, inserted, phi, jw_from
+    )
+    btot = bc + bw
+    if btot > F0:
+        # Hinge weight: the half-cells either side act in series (sheath = rigid, catheter tip = stepped).
+        wire_ei = node_EI[n_cath + n_wire - 2]
+        lw_tip = inserted[e, 1]
+        eb_l = edge_bending_stiffness(e, p - 1, first_free, c_start, c_count, ch_depth, node_EI, wire_ei, lw_tip)
+        eb_r = edge_bending_stiffness(e, p, first_free, c_start, c_count, ch_depth, node_EI, wire_ei, lw_tip)
+        compliance = wp.float64(0.5) * ch_len[e, p - 1] / eb_l + wp.float64(0.5) * ch_len[e, p] / eb_r
+        lbar = dual_length(ch_len, e, p, first_free)
+        t_in = wp.normalize(ch_x[e, p] - ch_x[e, p - 1])
+        fd1 = ch_d1[e, p - 1]
+        fd2 = wp.cross(t_in, fd1)
+        thc = kc * lbar
+        thw = kw * lbar
+        rest_c = t_in * (wp.cos(thc) - F1) + (fd1 * wp.cos(pc) + fd2 * wp.sin(pc)) * wp.sin(thc)
+        rest_w = t_in * (wp.cos(thw) - F1) + (fd1 * wp.cos(pw) + fd2 * wp.sin(pw)) * wp.sin(thw)
+        return F1 / compliance, (rest_c * bc + rest_w * bw) / btot, jw
+    return F0, wp.vec3d(F0, F0, F0), jw
+
+
 @wp.kernel
 def frames_and_twist(
     node_s: wp.array(dtype=wp.float64),
@@ -523,6 +676,7 @@ def frames_and_twist(
     c_start = chain_info[e, 1]
     c_count = chain_info[e, 2]
     w_start = chain_info[e, 3]
+    first_free = chain_info[e, 5]
     n_tot = n_cath + n_wire
     # Space-parallel (Bishop) frame of every chain edge, transported from the sheath.
     t_prev = wp.normalize(ch_x[e, 1] - ch_x[e, 0])
@@ -541,55 +695,20 @@ def frames_and_twist(
     jw = n_cath
     for p in range(1, n - 1):
         g = chain_node(p, c_start, c_count, w_start, n_cath)
-        bc, kc, pc, bw, kw, pw, wnode, jw = coverage(
-            e, p, g, n_cath, n_wire, c_count, ch_depth[e, p], node_s, node_EI, node_kappa, lengths, inserted, phi, jw
-        )
-        la = ch_len[e, p - 1]
-        lb = ch_len[e, p]
-        lbar = dual_length(ch_len, e, p, chain_info[e, 5])
-        dt_lin = (ch_x[e, p + 1] - ch_x[e, p]) / lb - (ch_x[e, p] - ch_x[e, p - 1]) / la
-        t_in = wp.normalize(ch_x[e, p] - ch_x[e, p - 1])
-        fd1 = ch_d1[e, p - 1]
-        fd2 = wp.cross(t_in, fd1)
-        a1 = wp.dot(dt_lin, fd1)
-        a2 = wp.dot(dt_lin, fd2)
-        if kc != F0 and bc > F0:
-            c = bc / lbar * wp.sin(kc * lbar)
-            tw_grad[e, g] = tw_grad[e, g] - c * (-a1 * wp.sin(pc) + a2 * wp.cos(pc))
-            tw_hess[e, g] = tw_hess[e, g] + c * (a1 * wp.cos(pc) + a2 * wp.sin(pc))
-        if kw != F0 and bw > F0 and wnode >= 0:
-            c = bw / lbar * wp.sin(kw * lbar)
-            tw_grad[e, wnode] = tw_grad[e, wnode] - c * (-a1 * wp.sin(pw) + a2 * wp.cos(pw))
-            tw_hess[e, wnode] = tw_hess[e, wnode] + c * (a1 * wp.cos(pw) + a2 * wp.sin(pw))
-    # One projected-Newton step of each device's twist chain (tridiagonal, Thomas algorithm).
+        grad_c, hess_c, active_c, wnode, grad_w, hess_w, active_w, jw = twist_coupling(
+            e, p, g, n_cath, n_wire, c_count, first_free, node_s, node_EI, node_kappa, lengths, inserted, phi,
+            ch_x, ch_depth, ch_len, ch_d1, jw,
+        )  # fmt: skip
+        if active_c == 1:
+            tw_grad[e, g] = tw_grad[e, g] - grad_c
+            tw_hess[e, g] = tw_hess[e, g] + hess_c
+        if active_w == 1:
+            tw_grad[e, wnode] = tw_grad[e, wnode] - grad_w
+            tw_hess[e, wnode] = tw_hess[e, wnode] + hess_w
     for dev in range(2):
-        lo, hi = device_range(dev, n_cath, n_wire)
-        outside = lengths[dev] - inserted[e, dev]
-        j0 = upper_bound(node_s, lo, hi, outside)  # first node inside the patient
-        if j0 < hi and j0 > lo:
-            for j in range(j0, hi):
-                k_prev = edge_GJ[j - 1] / (node_s[j] - node_s[j - 1])
-                k_next = F0
-                if j < hi - 1:
-                    k_next = edge_GJ[j] / (node_s[j + 1] - node_s[j])
-                grad = k_prev * (phi[e, j] - phi[e, j - 1]) + tw_grad[e, j]
-                if j < hi - 1:
-                    grad = grad - k_next * (phi[e, j + 1] - phi[e, j])
-                diag = k_prev + k_next + wp.max(tw_hess[e, j], F0)
-                sub = -k_prev
-                cp_prev = F0
-                dp_prev = F0
-                if j > j0:
-                    cp_prev = tw_c[e, j - 1]
-                    dp_prev = tw_d[e, j - 1]
-                denom = diag - sub * cp_prev
-                tw_c[e, j] = -k_next / denom
-                tw_d[e, j] = (-grad - sub * dp_prev) / denom
-            step = F0
-            for jj in range(hi - j0):
-                j = hi - 1 - jj
-                step = tw_d[e, j] - tw_c[e, j] * step
-                phi[e, j] = phi[e, j] + step
+        twist_newton_step(
+            e, dev, n_cath, n_wire, node_s, edge_GJ, lengths, inserted, phi, tw_grad, tw_hess, tw_c, tw_d
+        )  # fmt: skip
     # Combined stiffness and rest turning vector at every interior chain node.
     for p in range(n):
         ch_B[e, p] = F0
@@ -597,29 +716,13 @@ def frames_and_twist(
     jw = n_cath
     for p in range(1, n - 1):
         g = chain_node(p, c_start, c_count, w_start, n_cath)
-        bc, kc, pc, bw, kw, pw, wnode, jw = coverage(
-            e, p, g, n_cath, n_wire, c_count, ch_depth[e, p], node_s, node_EI, node_kappa, lengths, inserted, phi, jw
-        )
-        btot = bc + bw
-        if btot > F0:
-            # Hinge weight: the half-cells either side act in series (sheath = rigid, catheter tip = stepped).
-            wire_ei = node_EI[n_cath + n_wire - 2]
-            lw_tip = inserted[e, 1]
-            eb_l = edge_bending_stiffness(
-                e, p - 1, chain_info[e, 5], c_start, c_count, ch_depth, node_EI, wire_ei, lw_tip
-            )
-            eb_r = edge_bending_stiffness(e, p, chain_info[e, 5], c_start, c_count, ch_depth, node_EI, wire_ei, lw_tip)
-            compliance = wp.float64(0.5) * ch_len[e, p - 1] / eb_l + wp.float64(0.5) * ch_len[e, p] / eb_r
-            lbar = dual_length(ch_len, e, p, chain_info[e, 5])
-            t_in = wp.normalize(ch_x[e, p] - ch_x[e, p - 1])
-            fd1 = ch_d1[e, p - 1]
-            fd2 = wp.cross(t_in, fd1)
-            thc = kc * lbar
-            thw = kw * lbar
-            rest_c = t_in * (wp.cos(thc) - F1) + (fd1 * wp.cos(pc) + fd2 * wp.sin(pc)) * wp.sin(thc)
-            rest_w = t_in * (wp.cos(thw) - F1) + (fd1 * wp.cos(pw) + fd2 * wp.sin(pw)) * wp.sin(thw)
-            ch_B[e, p] = F1 / compliance
-            ch_dtbar[e, p] = (rest_c * bc + rest_w * bw) / btot
+        b, dtbar, jw = rest_turning(
+            e, p, g, n_cath, n_wire, c_start, c_count, first_free, node_s, node_EI, node_kappa, lengths, inserted,
+            phi, ch_x, ch_depth, ch_len, ch_d1, jw,
+        )  # fmt: skip
+        if b > F0:
+            ch_B[e, p] = b
+            ch_dtbar[e, p] = dtbar
 
 
 @wp.func

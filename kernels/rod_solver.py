@@ -38,8 +38,10 @@ at 80 sub-steps (`scripts/study_substeps.py`, BENCHMARKS.md). With SOFA's Raylei
 as stEVE's scenes set it (`stiffness_damping_s = 0.2`: the dissipation potential (beta / 2h)|dx|^2_K
 of the elastic terms, contact excluded as SOFA's constraints are) it converges by about 20 sub-steps.
 `linear_solver = "cyclic_reduction"` solves the same Newton system as parallel work within each
-environment (`kernels/parallel_newton.py`), for GPUs, where the one-thread factorisation is
-latency-bound.
+environment (`kernels/parallel_newton.py`), and `frames_solver = "parallel_scan"` does the same for
+the frames, twist step and rest turning (`kernels/parallel_frames.py`). Both are for GPUs, where
+the one-thread walks are latency-bound; both do more arithmetic, so the CPU keeps the sequential
+kernels (`SOLVER_PATHS` names the combinations for the benchmarks).
 
 Contact: penalty energy (k_c/2) min(0, gap)^2 on every free node against the signed distance field
 (linearised about the current normal, implicit in the solve), then a projection of any penetration
@@ -68,6 +70,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import warp as wp
 
+from kernels import parallel_frames as PF
 from kernels import parallel_newton as PN
 from kernels import rod_kernels as K
 from kernels.cpu_shards import ShardPool, resolve_threads, shard_bounds, slice_envs, split_by_counts
@@ -84,6 +87,15 @@ MIN_ENVS_PER_SHARD = 2
 MIN_ENVS_PER_SHARD_EAGER = 8
 #: Ways to solve an environment's Newton system (`RodSolverConfig.linear_solver`).
 LINEAR_SOLVERS = ("sequential", "cyclic_reduction")
+#: Ways to compute the frames, the twist step and the rest turning (`RodSolverConfig.frames_solver`).
+FRAMES_SOLVERS = ("sequential", "parallel_scan")
+#: Named combinations of those two choices (the benchmarks' `--paths`).
+SOLVER_PATHS = {
+    "sequential": {"linear_solver": "sequential", "frames_solver": "sequential"},
+    "cyclic_reduction": {"linear_solver": "cyclic_reduction", "frames_solver": "sequential"},
+    "parallel_scan": {"linear_solver": "sequential", "frames_solver": "parallel_scan"},
+    "parallel": {"linear_solver": "cyclic_reduction", "frames_solver": "parallel_scan"},
+}
 
 
 @dataclass(frozen=True)
@@ -118,6 +130,9 @@ class RodSolverConfig:
     # Newton system per environment: "sequential" (one thread factorises it, least arithmetic) or
     # "cyclic_reduction" (row-parallel assembly + block cyclic reduction, `kernels/parallel_newton.py`)
     linear_solver: str = "sequential"
+    # Frames, twist and rest turning: "sequential" (one thread walks the chain) or "parallel_scan"
+    # (a prefix product of hinge rotations and per-node kernels, `kernels/parallel_frames.py`)
+    frames_solver: str = "sequential"
 
     def __post_init__(self) -> None:
         checks = [
@@ -141,6 +156,7 @@ class RodSolverConfig:
             ("cpu_graphs", isinstance(self.cpu_graphs, bool), "True or False"),
             ("cuda_graphs", isinstance(self.cuda_graphs, bool), "True or False"),
             ("linear_solver", self.linear_solver in LINEAR_SOLVERS, f"one of {LINEAR_SOLVERS}"),
+            ("frames_solver", self.frames_solver in FRAMES_SOLVERS, f"one of {FRAMES_SOLVERS}"),
         ]
         for name, ok, valid in checks:
             if not ok:
@@ -322,6 +338,10 @@ class RodSolver:
             self.cr_diag, self.cr_low, self.cr_up = (z((m, e), PN.mat66d) for _ in range(3))
             self.cr_rhs = z((m, e), PN.vec6d)
             self.cr_shrink = z(e, wp.float64)
+        if self.config.frames_solver == "parallel_scan":  # kernels/parallel_frames.py
+            self.pf_rot, self.pf_rot_scan = z((e, n), wp.quatd), z((e, n), wp.quatd)
+            self.pf_grad, self.pf_wire = z((e, n), wp.vec2d), z((e, n), wp.vec2d)
+            self.pf_active, self.pf_wire_node = z((e, n), wp.vec2i), z((e, n), wp.int32)
         self.settle_mask, self.saved_fault = z(e, wp.int32), z(e, wp.int32)
         self.zero_control = self.make_control()
         self.graphs = GraphCache(dev, enabled=self.config.cuda_graphs if dev.is_cuda else self.config.cpu_graphs)
@@ -637,35 +657,7 @@ class RodSolver:
             ],
             device=dev,
         )
-        wp.launch(
-            K.frames_and_twist,
-            dim=e,
-            inputs=[
-                md.node_s,
-                md.node_EI,
-                md.node_kappa,
-                md.edge_GJ,
-                md.lengths,
-                md.n_cath,
-                md.n_wire,
-                state.inserted,
-                self.chain_info,
-                scene.reference_normal,
-                state.fault,
-                self.ch_x,
-                self.ch_depth,
-                self.ch_len,
-                state.phi,
-                self.tw_grad,
-                self.tw_hess,
-                self.tw_c,
-                self.tw_d,
-                self.ch_d1,
-                self.ch_B,
-                self.ch_dtbar,
-            ],
-            device=dev,
-        )
+        self._frames_and_twist(state, scene)
         for iteration in range(cfg.newton_iterations):
             if iteration > 0 or scene.walls is None:
                 self._query_walls(state, scene)  # the first iteration reuses the walls seen at the last sub-step's end
@@ -724,6 +716,86 @@ class RodSolver:
                 ],
                 device=dev,
             )
+
+    def _frames_and_twist(self, state: RodState, scene: RodScene) -> None:
+        """Bishop frames, one twist step and the rest turning vectors of every chain (sequential or parallel)."""
+        md, e, n, dev = self.model, self.num_envs, self.model.num_nodes, self.model.device
+        if self.config.frames_solver == "sequential":
+            wp.launch(
+                K.frames_and_twist,
+                dim=e,
+                inputs=[
+                    md.node_s,
+                    md.node_EI,
+                    md.node_kappa,
+                    md.edge_GJ,
+                    md.lengths,
+                    md.n_cath,
+                    md.n_wire,
+                    state.inserted,
+                    self.chain_info,
+                    scene.reference_normal,
+                    state.fault,
+                    self.ch_x,
+                    self.ch_depth,
+                    self.ch_len,
+                    state.phi,
+                    self.tw_grad,
+                    self.tw_hess,
+                    self.tw_c,
+                    self.tw_d,
+                    self.ch_d1,
+                    self.ch_B,
+                    self.ch_dtbar,
+                ],  # fmt: skip
+                device=dev,
+            )
+            return
+        fault = state.fault
+        hinge_inputs = [self.chain_info, fault, self.ch_x, self.pf_rot]
+        wp.launch(PF.pf_hinge_rotations, dim=(e, n), inputs=hinge_inputs, device=dev)
+        src, dst = self.pf_rot, self.pf_rot_scan
+        offset = 1
+        while offset < n:
+            wp.launch(PF.pf_scan_rotations, dim=(e, n), inputs=[offset, fault, src, dst], device=dev)
+            src, dst = dst, src
+            offset *= 2
+        wp.launch(
+            PF.pf_frames,
+            dim=(e, n),
+            inputs=[self.chain_info, scene.reference_normal, fault, self.ch_x, src, self.ch_d1],
+            device=dev,
+        )
+        shape = [md.node_s, md.node_EI, md.node_kappa, md.lengths, md.n_cath, md.n_wire, state.inserted]
+        chain = [self.chain_info, fault, self.ch_x, self.ch_depth, self.ch_len, state.phi, self.ch_d1]
+        coupling = [self.pf_grad, self.pf_active, self.pf_wire_node, self.pf_wire]
+        wp.launch(PF.pf_coupling, dim=(e, n), inputs=[*shape, *chain, *coupling], device=dev)
+        wp.launch(
+            PF.pf_gather_twist,
+            dim=(e, n),
+            inputs=[md.n_cath, self.chain_info, fault, *coupling, self.tw_grad, self.tw_hess],
+            device=dev,
+        )
+        wp.launch(
+            PF.pf_twist_solve,
+            dim=(e, 2),
+            inputs=[
+                md.node_s,
+                md.edge_GJ,
+                md.lengths,
+                md.n_cath,
+                md.n_wire,
+                state.inserted,
+                fault,
+                state.phi,
+                self.tw_grad,
+                self.tw_hess,
+                self.tw_c,
+                self.tw_d,
+            ],  # fmt: skip
+            device=dev,
+        )
+        wp.launch(PF.pf_rest_turning, dim=(e, n), inputs=[*shape, *chain, self.ch_B, self.ch_dtbar], device=dev)
 
     def _newton_step(self, state: RodState, dt64, stiffness_damping_s: float | None = None) -> None:
         """Assemble and solve one Newton step of the sub-step's incremental potential; move the chain nodes."""

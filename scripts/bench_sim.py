@@ -11,8 +11,9 @@ side by side in one process:
 
 `--cpu-threads` sets `RodSolverConfig.cpu_threads` (CPU only: 0 = automatic, 1 = one thread);
 `--no-cpu-graphs` launches every kernel from Python instead of replaying Warp CPU graphs (`cpu_graphs`).
-`--linear-solver` names one or more `RodSolverConfig.linear_solver` values, measured side by side at
-every batch size (e.g. `--linear-solver sequential cyclic_reduction`).
+`--paths` names one or more combinations of the per-environment solver paths (`SOLVER_PATHS` in
+`kernels/rod_solver.py`: sequential, cyclic_reduction, parallel_scan, parallel = both), measured
+side by side at every batch size (e.g. `--paths sequential parallel`).
 
 The JSON is a list of {"device", "num_envs", "env_steps_per_s", "mem_bytes_per_env", "interface", ...}.
 `mem_bytes_per_env` counts the per-environment Warp and torch buffers of the simulator and env;
@@ -34,7 +35,7 @@ import warp as wp  # noqa: E402
 from envs.config import EnvConfig  # noqa: E402
 from envs.io_utils import atomic_write_text  # noqa: E402
 from envs.thrombonav_env import ACTION_DIM, ThromboNavEnv  # noqa: E402
-from kernels.rod_solver import LINEAR_SOLVERS  # noqa: E402
+from kernels.rod_solver import SOLVER_PATHS  # noqa: E402
 
 
 def _array_bytes(obj) -> int:
@@ -60,10 +61,10 @@ def bench(
     seed: int,
     cpu_threads: int = 0,
     cpu_graphs: bool = True,
-    linear_solver: str = "sequential",
+    paths: str = "sequential",
 ) -> list[dict]:
     base = EnvConfig()
-    rod = dataclasses.replace(base.rod, cpu_threads=cpu_threads, cpu_graphs=cpu_graphs, linear_solver=linear_solver)
+    rod = dataclasses.replace(base.rod, cpu_threads=cpu_threads, cpu_graphs=cpu_graphs, **SOLVER_PATHS[paths])
     config = dataclasses.replace(base, rod=rod)
     env = ThromboNavEnv(batch_size=[num_envs], device=device, config=config, seed=seed)
     sim = env.sim
@@ -115,7 +116,8 @@ def bench(
                 "mem_bytes_per_env": int(mem),
                 "shared_field_bytes": int(field_bytes),
                 "substeps": env.config.rod.substeps,
-                "linear_solver": linear_solver,
+                "paths": paths,
+                **SOLVER_PATHS[paths],
                 "cpu_threads": cpu_threads,
                 "cpu_graphs": cpu_graphs,
                 "cpu_shards": len(sim.solver.shards) or 1,
@@ -139,11 +141,7 @@ def main() -> int:
         "--cpu-graphs", action=argparse.BooleanOptionalAction, default=True, help="RodSolverConfig.cpu_graphs"
     )
     parser.add_argument(
-        "--linear-solver",
-        nargs="+",
-        default=["sequential"],
-        choices=LINEAR_SOLVERS,
-        help="RodSolverConfig.linear_solver",
+        "--paths", nargs="+", default=["sequential"], choices=list(SOLVER_PATHS), help="solver path combination(s)"
     )
     parser.add_argument("--json", type=Path)
     args = parser.parse_args()
@@ -153,7 +151,7 @@ def main() -> int:
         parser.error(f"--cpu-threads must be >= 0 (0 = automatic), got {args.cpu_threads}")
     rows = []
     for n in args.num_envs:
-        for solver in args.linear_solver:
+        for solver in args.paths:
             rows += bench(n, args.device, args.steps, args.seed, args.cpu_threads, args.cpu_graphs, solver)
             r, w = rows[-2], rows[-1]
             overhead = 1.0 - w["env_steps_per_s"] / r["env_steps_per_s"]
@@ -164,11 +162,11 @@ def main() -> int:
                 f"  shards {r['cpu_shards']}  {solver}",
                 flush=True,
             )
-        if len(args.linear_solver) > 1:
-            raw = {row["linear_solver"]: row["env_steps_per_s"] for row in rows[-2 * len(args.linear_solver) :: 2]}
-            base = raw[args.linear_solver[0]]
+        if len(args.paths) > 1:
+            raw = {row["paths"]: row["env_steps_per_s"] for row in rows[-2 * len(args.paths) :: 2]}
+            base = raw[args.paths[0]]
             ratios = ", ".join(f"{k} {v / base:.2f}x" for k, v in raw.items())
-            print(f"raw env steps/s relative to {args.linear_solver[0]}: {ratios}")
+            print(f"raw env steps/s relative to {args.paths[0]}: {ratios}")
         if args.json:  # after every batch size, so that a run cut short keeps what it measured
             atomic_write_text(args.json, json.dumps(rows, indent=1) + "\n")
     return 0

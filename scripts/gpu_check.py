@@ -27,6 +27,7 @@ import torch  # noqa: E402
 
 from envs.io_utils import atomic_write_bytes, atomic_write_text  # noqa: E402
 from envs.parity import SENSITIVITY_EPS_MM, run_parity  # noqa: E402
+from kernels.rod_solver import SOLVER_PATHS  # noqa: E402
 
 PARITY_TOLERANCE_MM = 1e-2
 #: One step from the same state: rounding differences only (contact has not yet amplified them).
@@ -41,6 +42,12 @@ def main() -> int:
     parser.add_argument("--json", type=Path)
     parser.add_argument("--skip-cases", action="store_true")
     parser.add_argument("--save-trajectory", type=Path, help="write this device's parity tips/nodes (npz)")
+    parser.add_argument(
+        "--paths",
+        default="sequential",
+        choices=list(SOLVER_PATHS),
+        help="solver paths of the parity run (the CPU reference is always sequential)",
+    )
     args = parser.parse_args()
 
     if args.write_cpu_reference:
@@ -63,7 +70,7 @@ def main() -> int:
             rows.append({"check": name, "error": r.error, "tolerance": r.tolerance, "passed": r.passed})
     if args.cpu_reference:
         ref = np.load(args.cpu_reference)
-        tips, x = run_parity(args.device)
+        tips, x = run_parity(args.device, rod_options=SOLVER_PATHS[args.paths])
         per_step = np.abs(tips - ref["tips"]).max(axis=(1, 2))  # (steps,) worst env and axis
         tip_err = float(per_step.max())
         above = np.flatnonzero(per_step > PARITY_TOLERANCE_MM)
@@ -89,12 +96,12 @@ def main() -> int:
         for name, err, tol in checks:
             rows.append({"check": name, "error": err, "tolerance": tol, "passed": err <= tol})
     name = torch.cuda.get_device_name(0) if torch.cuda.is_available() else "cpu"
-    print(f"GPU self-check on {name} ({args.device})")
+    print(f"GPU self-check on {name} ({args.device}), parity with solver paths {args.paths!r}")
     print(f"{'check':36s} {'error':>12s} {'tolerance':>10s}  result")
     for r in rows:
         print(f"{r['check']:36s} {r['error']:12.4g} {r['tolerance']:10.3g}  {'PASS' if r['passed'] else 'FAIL'}")
     if args.json:
-        atomic_write_text(args.json, json.dumps({"device": name, "rows": rows}, indent=1) + "\n")
+        atomic_write_text(args.json, json.dumps({"device": name, "paths": args.paths, "rows": rows}, indent=1) + "\n")
     return 0 if all(r["passed"] for r in rows) else 1
 
 

@@ -13,7 +13,7 @@ Two profiles per batch size, printed as tables and written as JSON:
   rate a long run sees (E / max_steps per step).
 
     python scripts/profile_sim.py --device cuda:0 --num-envs 1 4096 16384 --json profile.json
-    python scripts/profile_sim.py --device cpu --num-envs 16 --steps 3 [--linear-solver cyclic_reduction]
+    python scripts/profile_sim.py --device cpu --num-envs 16 --steps 3 [--paths parallel]
 """
 
 import argparse
@@ -33,7 +33,7 @@ import warp as wp  # noqa: E402
 from envs.config import EnvConfig  # noqa: E402
 from envs.io_utils import atomic_write_text  # noqa: E402
 from envs.thrombonav_env import ACTION_DIM, ThromboNavEnv  # noqa: E402
-from kernels.rod_solver import LINEAR_SOLVERS  # noqa: E402
+from kernels.rod_solver import SOLVER_PATHS  # noqa: E402
 
 
 def _sync(device: torch.device) -> None:
@@ -67,10 +67,10 @@ def _timed_launches(totals: dict[str, float]):
         wp.launch = launch
 
 
-def kernel_profile(num_envs: int, device: str, steps: int, seed: int, linear_solver: str = "sequential") -> list[dict]:
+def kernel_profile(num_envs: int, device: str, steps: int, seed: int, paths: str = "sequential") -> list[dict]:
     """Device (or, on CPU, host) time per solver kernel and environment step, CUDA graphs off."""
     base = EnvConfig()
-    rod = dataclasses.replace(base.rod, cuda_graphs=False, cpu_graphs=False, cpu_threads=1, linear_solver=linear_solver)
+    rod = dataclasses.replace(base.rod, cuda_graphs=False, cpu_graphs=False, cpu_threads=1, **SOLVER_PATHS[paths])
     config = dataclasses.replace(base, rod=rod)
     env = ThromboNavEnv(batch_size=[num_envs], device=device, seed=seed, config=config)
     gen = torch.Generator(device=env.device).manual_seed(seed)
@@ -174,14 +174,14 @@ def main() -> int:
     parser.add_argument("--max-steps", type=int, default=200, help="episode length (sets the reset rate)")
     parser.add_argument("--top", type=int, default=12, help="kernels shown per batch size")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--linear-solver", default="sequential", choices=LINEAR_SOLVERS)
+    parser.add_argument("--paths", default="sequential", choices=list(SOLVER_PATHS), help="solver path combination")
     parser.add_argument("--json", type=Path)
     args = parser.parse_args()
     if any(n < 1 for n in args.num_envs) or args.steps < 1 or args.max_steps < 1:
         parser.error(f"--num-envs, --steps and --max-steps must be >= 1 (got {args.num_envs}, {args.steps})")
     report = {"device": args.device, "kernels": [], "wrapper": []}
     for n in args.num_envs:
-        kernels = kernel_profile(n, args.device, args.steps, args.seed, args.linear_solver)
+        kernels = kernel_profile(n, args.device, args.steps, args.seed, args.paths)
         report["kernels"] += kernels
         total = sum(r["ms_per_step"] for r in kernels)
         print(f"\n{args.device}  E={n}: solver kernels, {total:.2f} ms per environment step (graphs off)")

@@ -1,8 +1,12 @@
-"""The parallel Newton step (`kernels/parallel_newton.py`, `RodSolverConfig.linear_solver = "cyclic_reduction"`).
+"""The parallel-within-environment paths of the rod solver, for GPUs, against the sequential ones.
 
-Checked against a dense solve of the same system (numpy), against the sequential factorisation, and
-through the solver: one environment step, the rod reference cases and a short soak. The two
-solvers agree to rounding, not bit for bit, and contact-rich trajectories amplify rounding fast
+- `linear_solver = "cyclic_reduction"` (`kernels/parallel_newton.py`): against a dense solve of the
+  same system (numpy) and against the sequential factorisation;
+- `frames_solver = "parallel_scan"` (`kernels/parallel_frames.py`): frames, twist step and rest
+  turning against the sequential kernel, and its twist sums bit for bit given the same frames;
+- both, through the solver: one environment step, the rod reference cases and a short soak.
+
+The paths agree to rounding, not bit for bit, and contact-rich trajectories amplify rounding fast
 (a 1e-9 mm nudge grows to ~1e-7 mm in one step and to ~1 mm in five; `envs/parity.py`). So the
 trajectory check is one step long, with the first-step tolerance of the GPU parity check.
 """
@@ -22,18 +26,21 @@ import kernels.reference_cases as reference_cases
 from envs.config import EnvConfig
 from envs.soak import run_soak
 from envs.thrombonav_env import ThromboNavEnv
+from kernels import parallel_frames as PF
 from kernels import parallel_newton as PN
 from kernels import rod_kernels as K
 from kernels.rod_solver import RodSolverConfig
 
 CR = "cyclic_reduction"
+SCAN = "parallel_scan"
+PARALLEL = {"linear_solver": CR, "frames_solver": SCAN}
 SOLVE_RTOL = 1e-9  # of the largest step component; float64 with condition numbers ~1e7
 FIRST_STEP_TOLERANCE_MM = 1e-5  # as scripts/gpu_check.py's first parity step
 
 
-def _env(linear_solver: str, num_envs: int = 4) -> ThromboNavEnv:
+def _env(num_envs: int = 4, **rod_options) -> ThromboNavEnv:
     base = EnvConfig(patients=("P01", "P02"))
-    rod = dataclasses.replace(base.rod, cpu_threads=1, linear_solver=linear_solver)
+    rod = dataclasses.replace(base.rod, cpu_threads=1, **rod_options)
     return ThromboNavEnv(batch_size=[num_envs], config=dataclasses.replace(base, rod=rod), seed=7)
 
 
@@ -63,7 +70,7 @@ def _system_inputs(solver, fault):
 
 def test_cyclic_reduction_solves_the_sequential_system():
     """On real contact-rich systems: CR = dense solve = sequential Cholesky, to rounding."""
-    env = _env(CR)
+    env = _env(linear_solver=CR)
     _push(env, env.reset(), 3)
     solver, fault = env.sim.solver, env.sim.state.fault
     e, m = solver.num_envs, solver.cr_rhs.shape[0]
@@ -128,61 +135,112 @@ def test_cyclic_reduction_solves_the_sequential_system():
         assert np.all(dense_x[env_i][3 * n[env_i] :] == 0), "rows beyond the chain must solve to zero"
 
 
-def test_one_step_matches_the_sequential_solver():
-    """From one saved state, an environment step with either solver gives the same chain, to rounding."""
-    env = _env(CR)
+def test_parallel_frames_match_the_sequential_kernel():
+    """Frames, twist step and rest turning: to rounding; the twist sums bit for bit from the same frames."""
+    env = _env(num_envs=6, cpu_graphs=False, frames_solver=SCAN)
+    td = env.reset()
+    for _ in range(4):
+        td["action"] = torch.tensor([[1.0, 0.3, 1.0, 0.5]] * 6)
+        td = env.step(td)["next"]
+    solver, state, scene = env.sim.solver, env.sim.state, env.sim.scene
+    phi0 = state.phi.numpy().copy()
+    keys = ("ch_d1", "tw_grad", "tw_hess", "ch_B", "ch_dtbar")
+    out = {}
+    for mode in ("sequential", SCAN):
+        state.phi.assign(phi0)
+        solver.config = dataclasses.replace(solver.config, frames_solver=mode)
+        solver._frames_and_twist(state, scene)
+        out[mode] = {k: getattr(solver, k).numpy().copy() for k in keys} | {"phi": state.phi.numpy().copy()}
+    assert np.abs(out["sequential"]["phi"] - phi0).max() > 1e-3, "the twist step did nothing: the test is void"
+    assert np.abs(out["sequential"]["tw_grad"]).max() > 1e-3, "no rest-curvature pull: the test is void"
+    for k in (*keys, "phi"):
+        a, b = out["sequential"][k], out[SCAN][k]
+        err = np.abs(a - b).max()
+        assert err <= 1e-10 * max(1.0, np.abs(a).max()), f"{k}: parallel frames differ by {err:.3e}"
+    # Given the sequential frames, the per-node coupling and its gather reproduce the sums exactly.
+    solver.ch_d1.assign(out["sequential"]["ch_d1"])
+    state.phi.assign(phi0)
+    md, e, n = solver.model, solver.num_envs, solver.model.num_nodes
+    shape = [md.node_s, md.node_EI, md.node_kappa, md.lengths, md.n_cath, md.n_wire, state.inserted]
+    chain = [solver.chain_info, state.fault, solver.ch_x, solver.ch_depth, solver.ch_len, state.phi, solver.ch_d1]
+    coupling = [solver.pf_grad, solver.pf_active, solver.pf_wire_node, solver.pf_wire]
+    wp.launch(PF.pf_coupling, dim=(e, n), inputs=[*shape, *chain, *coupling])
+    wp.launch(
+        PF.pf_gather_twist,
+        dim=(e, n),
+        inputs=[md.n_cath, solver.chain_info, state.fault, *coupling] + [solver.tw_grad, solver.tw_hess],
+    )
+    assert np.array_equal(solver.tw_grad.numpy(), out["sequential"]["tw_grad"]), "twist gradient sums differ"
+    assert np.array_equal(solver.tw_hess.numpy(), out["sequential"]["tw_hess"]), "twist Hessian sums differ"
+
+
+@pytest.mark.parametrize(
+    "options", [{"linear_solver": CR}, {"frames_solver": SCAN}, PARALLEL], ids=["cr", "scan", "both"]
+)
+def test_one_step_matches_the_sequential_solver(options):
+    """From one saved state, an environment step with the parallel path(s) gives the same chain, to rounding."""
+    env = _env(cpu_graphs=False, **options)  # graphs off: no recorded graph replays a switched path
     sim = env.sim
-    sim.solver.config = dataclasses.replace(sim.solver.config, cpu_graphs=False)  # no graph replays a switch
-    sim.solver.graphs.enabled = False
     _push(env, env.reset(), 2)
     saved = {name: arr.numpy().copy() for name, arr in vars(sim.state).items()}
     action = torch.tensor([[40.0, 20.0]] * env.batch_size[0], dtype=torch.float64)
     spin = torch.tensor([[0.0, 1.0]] * env.batch_size[0], dtype=torch.float64)
+    parallel_config = sim.solver.config
+    sequential_config = dataclasses.replace(parallel_config, linear_solver="sequential", frames_solver="sequential")
     x = {}
-    for solver in (CR, "sequential"):
-        for name, arr in vars(sim.state).items():
-            arr.assign(saved[name])
-        sim.solver.config = dataclasses.replace(sim.solver.config, linear_solver=solver)
+    for name, config in (("parallel", parallel_config), ("sequential", sequential_config)):
+        for field, arr in vars(sim.state).items():
+            arr.assign(saved[field])
+        sim.solver.config = config
         sim.step(action, spin, env.config.dt)
-        x[solver] = sim.x.clone()
+        x[name] = sim.x.clone()
     assert not bool(sim.fault.any()), "an environment faulted"
-    moved = (x[CR] - torch.as_tensor(saved["x"])).norm(dim=2).max().item()
-    err = (x[CR] - x["sequential"]).abs().max().item()
+    moved = (x["parallel"] - torch.as_tensor(saved["x"])).norm(dim=2).max().item()
+    err = (x["parallel"] - x["sequential"]).abs().max().item()
     assert moved > 1.0, f"the step moved no node more than {moved} mm"
-    assert err <= FIRST_STEP_TOLERANCE_MM, f"the solvers' chains differ by {err:.3e} mm after one step"
+    assert err <= FIRST_STEP_TOLERANCE_MM, f"the paths' chains differ by {err:.3e} mm after one step"
 
 
 @pytest.fixture
-def cyclic_reduction_default(monkeypatch):
-    """Every RodSolverConfig the reference cases build uses cyclic reduction."""
-    patched = functools.partial(RodSolverConfig, linear_solver=CR)
+def parallel_default(monkeypatch):
+    """Every RodSolverConfig the reference cases build uses both parallel paths."""
+    patched = functools.partial(RodSolverConfig, **PARALLEL)
     monkeypatch.setattr(reference_cases, "RodSolverConfig", patched)
     monkeypatch.setattr(rod_validation, "RodSolverConfig", patched)
 
 
 @pytest.mark.parametrize(
     "case",
-    ["cantilever_small_deflection", "coaxial_overlap_stiffness", "coaxial_wire_leading", "first_bending_frequency"],
+    [
+        "cantilever_small_deflection",
+        "precurved_tip_load_and_recover",
+        "torsion_transmission",
+        "coaxial_overlap_stiffness",
+        "coaxial_wire_leading",
+        "first_bending_frequency",
+    ],
 )
-def test_reference_cases_with_cyclic_reduction(cyclic_reduction_default, case):
+def test_reference_cases_with_parallel_paths(parallel_default, case):
     result = reference_cases.BEAM_CASES[case]()
-    assert result.passed, f"{case} with cyclic reduction: error {result.error:.4g} > tolerance {result.tolerance}"
+    assert result.passed, f"{case} with the parallel paths: error {result.error:.4g} > tolerance {result.tolerance}"
 
 
-def test_channel_and_friction_with_cyclic_reduction(cyclic_reduction_default):
+def test_channel_and_friction_with_parallel_paths(parallel_default):
     for name, case in rod_validation.WALL_CASES.items():
         result = case()
-        assert result.passed, f"{name} with cyclic reduction: error {result.error:.4g} > tolerance {result.tolerance}"
+        assert result.passed, f"{name} with the parallel paths: error {result.error:.4g} > tolerance {result.tolerance}"
 
 
-def test_short_soak_with_cyclic_reduction():
+def test_short_soak_with_parallel_paths():
     base = EnvConfig()
-    config = dataclasses.replace(base, rod=dataclasses.replace(base.rod, linear_solver=CR))
+    config = dataclasses.replace(base, rod=dataclasses.replace(base.rod, **PARALLEL))
     report = run_soak(num_envs=8, steps=40, seed=1, config=config, check_every=5)
     assert report.faults == 0 and report.non_finite_steps == 0, report
     assert report.worst_penetration_mm <= 0.1, report
 
 
-def test_unknown_linear_solver_is_refused():
+def test_unknown_solver_paths_are_refused():
     with pytest.raises(ValueError, match="linear_solver.*'lu'.*sequential"):
         RodSolverConfig(linear_solver="lu")
+    with pytest.raises(ValueError, match="frames_solver.*'fast'.*parallel_scan"):
+        RodSolverConfig(frames_solver="fast")

@@ -1,0 +1,285 @@
+"""`kernels/rod_kernels.frames_and_twist` as parallel work within each environment (for GPUs).
+
+The sequential kernel walks each environment's chain in one thread: Bishop frames, the twist
+coupling, the twist solve, then the rest turning vectors. On a GPU that thread's chain of
+dependent loads sets the step time (BENCHMARKS.md, "Profile"). Here each part that does not need
+the walk runs over (environment, chain node):
+
+1. Frames. Each chain edge's Bishop frame is the sheath frame carried through every hinge's
+   minimal rotation, so the frames are a prefix product of rotations. `pf_hinge_rotations` writes
+   each hinge's rotation as a quaternion (identity where the chain folds back on itself, as the
+   sequential transport leaves the frame there). log2(chain) launches of `pf_scan_rotations`
+   (Hillis and Steele 1986) compose them. `pf_frames` rotates the sheath's frame by the result.
+   This is the same minimal rotation as `transport`, in another order of rounding.
+2. Twist coupling. `pf_coupling` evaluates every hinge's pull on the roll (`twist_coupling`).
+   `pf_gather_twist` sums it per device node. The guidewire node under a run of catheter hinges
+   receives the run's pulls in chain order, found by binary search. So the sums match the
+   sequential kernel bit for bit.
+3. The twist solve stays a Thomas sweep, one thread per (environment, device)
+   (`pf_twist_solve`, shared with the sequential kernel).
+4. Rest turning vectors, `pf_rest_turning`: every hinge on its own. The guidewire segment under a
+   catheter node is found by binary search instead of the sequential walk; the result is the same.
+
+`RodSolverConfig.frames_solver = "parallel_scan"` selects this path. Units as in `kernels/rod_kernels.py`.
+"""
+
+import warp as wp
+
+from kernels.rod_kernels import (
+    F0,
+    F1,
+    chain_node,
+    rest_turning,
+    twist_coupling,
+    twist_newton_step,
+    upper_bound,
+)
+
+wp.set_module_options({"enable_backward": False})
+
+#: Below this cosine between consecutive tangents the chain folds back: no minimal rotation exists
+#: and the frame is carried unchanged, as `rod_kernels.transport` does.
+_FOLD_COS = wp.constant(wp.float64(-0.999999))
+
+
+@wp.func
+def wire_segment_under(
+    depth: wp.float64,
+    node_s: wp.array(dtype=wp.float64),
+    lengths: wp.array(dtype=wp.float64),
+    inserted: wp.array2d(dtype=wp.float64),
+    e: int,
+    n_cath: int,
+    n_wire: int,
+):
+    """The guidewire segment at chain depth `depth` (the answer `coverage`'s forward walk reaches)."""
+    sw = depth + lengths[1] - inserted[e, 1]
+    lo = n_cath
+    hi = n_cath + n_wire
+    return wp.clamp(upper_bound(node_s, lo, hi, sw) - 1, lo, hi - 2)
+
+
+@wp.kernel
+def pf_hinge_rotations(
+    chain_info: wp.array2d(dtype=wp.int32),
+    fault: wp.array(dtype=wp.int32),
+    ch_x: wp.array2d(dtype=wp.vec3d),
+    rotation: wp.array2d(dtype=wp.quatd),
+):
+    """Minimal rotation at hinge p taking edge p - 1's tangent to edge p's (identity at p = 0 and beyond)."""
+    e, p = wp.tid()
+    if fault[e] != 0:
+        return
+    n = chain_info[e, 0]
+    q = wp.quatd(F0, F0, F0, F1)
+    if p >= 1 and p < n - 1:
+        t1 = wp.normalize(ch_x[e, p] - ch_x[e, p - 1])
+        t2 = wp.normalize(ch_x[e, p + 1] - ch_x[e, p])
+        c = wp.dot(t1, t2)
+        if c >= _FOLD_COS:
+            axis = wp.cross(t1, t2)
+            q = wp.normalize(wp.quatd(axis[0], axis[1], axis[2], F1 + c))
+    rotation[e, p] = q
+
+
+@wp.kernel
+def pf_scan_rotations(
+    offset: int,
+    fault: wp.array(dtype=wp.int32),
+    src: wp.array2d(dtype=wp.quatd),
+    dst: wp.array2d(dtype=wp.quatd),
+):
+    """One Hillis-Steele step: dst[p] = src[p] * src[p - offset] (later rotations on the left)."""
+    e, p = wp.tid()
+    if fault[e] != 0:
+        return
+    q = src[e, p]
+    if p >= offset:
+        q = wp.mul(q, src[e, p - offset])
+    dst[e, p] = q
+
+
+@wp.kernel
+def pf_frames(
+    chain_info: wp.array2d(dtype=wp.int32),
+    ref_normal: wp.array(dtype=wp.vec3d),
+    fault: wp.array(dtype=wp.int32),
+    ch_x: wp.array2d(dtype=wp.vec3d),
+    prefix: wp.array2d(dtype=wp.quatd),
+    ch_d1: wp.array2d(dtype=wp.vec3d),
+):
+    """Bishop frame (first director) of chain edge p: the sheath frame carried by the composed rotations."""
+    e, p = wp.tid()
+    if fault[e] != 0 or p >= chain_info[e, 0] - 1:
+        return
+    t0 = wp.normalize(ch_x[e, 1] - ch_x[e, 0])
+    d = ref_normal[e]
+    d = wp.normalize(d - t0 * wp.dot(d, t0))
+    if p > 0:
+        t = wp.normalize(ch_x[e, p + 1] - ch_x[e, p])
+        d = wp.quat_rotate(prefix[e, p], d)
+        d = wp.normalize(d - t * wp.dot(d, t))
+    ch_d1[e, p] = d
+
+
+@wp.kernel
+def pf_coupling(
+    node_s: wp.array(dtype=wp.float64),
+    node_EI: wp.array(dtype=wp.float64),
+    node_kappa: wp.array(dtype=wp.float64),
+    lengths: wp.array(dtype=wp.float64),
+    n_cath: int,
+    n_wire: int,
+    inserted: wp.array2d(dtype=wp.float64),
+    chain_info: wp.array2d(dtype=wp.int32),
+    fault: wp.array(dtype=wp.int32),
+    ch_x: wp.array2d(dtype=wp.vec3d),
+    ch_depth: wp.array2d(dtype=wp.float64),
+    ch_len: wp.array2d(dtype=wp.float64),
+    phi: wp.array2d(dtype=wp.float64),
+    ch_d1: wp.array2d(dtype=wp.vec3d),
+    cp_grad: wp.array2d(dtype=wp.vec2d),
+    cp_active: wp.array2d(dtype=wp.vec2i),
+    cp_wire_node: wp.array2d(dtype=wp.int32),
+    cp_wire: wp.array2d(dtype=wp.vec2d),
+):
+    """Hinge p's pull on the roll: (gradient drop, Hessian) for its own device node and its guidewire node."""
+    e, p = wp.tid()
+    if fault[e] != 0:
+        return
+    n = chain_info[e, 0]
+    cp_active[e, p] = wp.vec2i(0, 0)
+    cp_wire_node[e, p] = -1
+    if p < 1 or p >= n - 1:
+        return
+    g = chain_node(p, chain_info[e, 1], chain_info[e, 2], chain_info[e, 3], n_cath)
+    jw = wire_segment_under(ch_depth[e, p], node_s, lengths, inserted, e, n_cath, n_wire)
+    grad_c, hess_c, active_c, wnode, grad_w, hess_w, active_w, jw = twist_coupling(
+        e, p, g, n_cath, n_wire, chain_info[e, 2], chain_info[e, 5], node_s, node_EI, node_kappa, lengths,
+        inserted, phi, ch_x, ch_depth, ch_len, ch_d1, jw,
+    )  # fmt: skip
+    cp_grad[e, p] = wp.vec2d(grad_c, hess_c)
+    cp_active[e, p] = wp.vec2i(active_c, active_w)
+    cp_wire_node[e, p] = wnode  # kept where inactive too: the search needs the whole ordered sequence
+    cp_wire[e, p] = wp.vec2d(grad_w, hess_w)
+
+
+@wp.func
+def first_hinge_at_or_after(cp_wire_node: wp.array2d(dtype=wp.int32), e: int, lo: int, hi: int, node: int):
+    """First hinge in [lo, hi) whose guidewire node is >= node; those without one (-1) come last."""
+    a = lo
+    b = hi
+    while a < b:
+        mid = (a + b) // 2
+        w = cp_wire_node[e, mid]
+        if w >= node or w < 0:
+            b = mid
+        else:
+            a = mid + 1
+    return a
+
+
+@wp.kernel
+def pf_gather_twist(
+    n_cath: int,
+    chain_info: wp.array2d(dtype=wp.int32),
+    fault: wp.array(dtype=wp.int32),
+    cp_grad: wp.array2d(dtype=wp.vec2d),
+    cp_active: wp.array2d(dtype=wp.vec2i),
+    cp_wire_node: wp.array2d(dtype=wp.int32),
+    cp_wire: wp.array2d(dtype=wp.vec2d),
+    tw_grad: wp.array2d(dtype=wp.float64),
+    tw_hess: wp.array2d(dtype=wp.float64),
+):
+    """Twist gradient and Hessian of device node j: its hinges' pulls, summed in chain order.
+
+    Along the chain, hinges map to guidewire nodes in non-decreasing order (those past the wire's
+    tip, -1, come last). So the pulls on one wire node are a contiguous run, found by binary search.
+    A catheter node has at most one hinge of its own.
+    """
+    e, j = wp.tid()
+    if fault[e] != 0:
+        return
+    n = chain_info[e, 0]
+    c_start = chain_info[e, 1]
+    c_count = chain_info[e, 2]
+    grad = F0
+    hess = F0
+    if j < n_cath:
+        p = j - c_start
+        if p >= 1 and p < c_count and p < n - 1:
+            if cp_active[e, p][0] == 1:
+                grad = grad - cp_grad[e, p][0]
+                hess = hess + cp_grad[e, p][1]
+    else:
+        p = first_hinge_at_or_after(cp_wire_node, e, 1, n - 1, j)
+        while p < n - 1 and cp_wire_node[e, p] == j:
+            if cp_active[e, p][1] == 1:
+                grad = grad - cp_wire[e, p][0]
+                hess = hess + cp_wire[e, p][1]
+            p += 1
+    tw_grad[e, j] = grad
+    tw_hess[e, j] = hess
+
+
+@wp.kernel
+def pf_twist_solve(
+    node_s: wp.array(dtype=wp.float64),
+    edge_GJ: wp.array(dtype=wp.float64),
+    lengths: wp.array(dtype=wp.float64),
+    n_cath: int,
+    n_wire: int,
+    inserted: wp.array2d(dtype=wp.float64),
+    fault: wp.array(dtype=wp.int32),
+    phi: wp.array2d(dtype=wp.float64),
+    tw_grad: wp.array2d(dtype=wp.float64),
+    tw_hess: wp.array2d(dtype=wp.float64),
+    tw_c: wp.array2d(dtype=wp.float64),
+    tw_d: wp.array2d(dtype=wp.float64),
+):
+    """One projected-Newton twist step per (environment, device)."""
+    e, dev = wp.tid()
+    if fault[e] != 0:
+        return
+    twist_newton_step(e, dev, n_cath, n_wire, node_s, edge_GJ, lengths, inserted, phi, tw_grad, tw_hess, tw_c, tw_d)
+
+
+@wp.kernel
+def pf_rest_turning(
+    node_s: wp.array(dtype=wp.float64),
+    node_EI: wp.array(dtype=wp.float64),
+    node_kappa: wp.array(dtype=wp.float64),
+    lengths: wp.array(dtype=wp.float64),
+    n_cath: int,
+    n_wire: int,
+    inserted: wp.array2d(dtype=wp.float64),
+    chain_info: wp.array2d(dtype=wp.int32),
+    fault: wp.array(dtype=wp.int32),
+    ch_x: wp.array2d(dtype=wp.vec3d),
+    ch_depth: wp.array2d(dtype=wp.float64),
+    ch_len: wp.array2d(dtype=wp.float64),
+    phi: wp.array2d(dtype=wp.float64),
+    ch_d1: wp.array2d(dtype=wp.vec3d),
+    ch_B: wp.array2d(dtype=wp.float64),
+    ch_dtbar: wp.array2d(dtype=wp.vec3d),
+):
+    """Combined bending stiffness and rest turning vector of chain node p (zero at the chain's ends)."""
+    e, p = wp.tid()
+    if fault[e] != 0:
+        return
+    n = chain_info[e, 0]
+    if p >= n:
+        return
+    b = F0
+    dtbar = wp.vec3d(F0, F0, F0)
+    if p >= 1 and p < n - 1:
+        c_start = chain_info[e, 1]
+        c_count = chain_info[e, 2]
+        g = chain_node(p, c_start, c_count, chain_info[e, 3], n_cath)
+        jw = wire_segment_under(ch_depth[e, p], node_s, lengths, inserted, e, n_cath, n_wire)
+        b, dtbar, jw = rest_turning(
+            e, p, g, n_cath, n_wire, c_start, c_count, chain_info[e, 5], node_s, node_EI, node_kappa, lengths,
+            inserted, phi, ch_x, ch_depth, ch_len, ch_d1, jw,
+        )  # fmt: skip
+    ch_B[e, p] = b
+    ch_dtbar[e, p] = dtbar
