@@ -36,7 +36,7 @@ Euler is unconditionally stable at the 7.5 Hz control step. Stable is not conver
 default light damping, how far a pushed device moves in one step still depends on the sub-step count
 at 80 sub-steps (`scripts/study_substeps.py`, BENCHMARKS.md). With SOFA's Rayleigh stiffness damping
 as stEVE's scenes set it (`stiffness_damping_s = 0.2`: the dissipation potential (beta / 2h)|dx|^2_K
-of the elastic terms, contact excluded as SOFA's constraints are) it converges by about 20 sub-steps.
+of the elastic terms, contact excluded as SOFA's constraints are) it converges by 20-40 sub-steps.
 `linear_solver = "cyclic_reduction"` solves the same Newton system as parallel work within each
 environment (`kernels/parallel_newton.py`), and `frames_solver = "parallel_scan"` does the same for
 the frames, twist step and rest turning (`kernels/parallel_frames.py`). Both are for GPUs, where
