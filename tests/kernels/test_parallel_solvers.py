@@ -239,8 +239,10 @@ def test_short_soak_with_parallel_paths():
     assert report.worst_penetration_mm <= 0.1, report
 
 
-def test_unknown_solver_paths_are_refused():
+def test_bad_solver_options_are_refused():
     with pytest.raises(ValueError, match="linear_solver.*'lu'.*sequential"):
         RodSolverConfig(linear_solver="lu")
     with pytest.raises(ValueError, match="frames_solver.*'fast'.*parallel_scan"):
         RodSolverConfig(frames_solver="fast")
+    with pytest.raises(ValueError, match="stiffness_damping_s = -0.1 is invalid; must be >= 0"):
+        RodSolverConfig(stiffness_damping_s=-0.1)
