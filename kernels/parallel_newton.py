@@ -16,18 +16,20 @@ dependent loads (BENCHMARKS.md, "Profile"). Here the same linear system is split
    system stays symmetric positive definite. log2(M) levels leave one row. `cr_substitute(s)`
    then recovers the eliminated rows, coarsest level first. The one-thread chain of 280 dependent
    block rows becomes 2 log2(M) = 16 short parallel launches; replayed in a CUDA graph, each costs
-   a few microseconds. The price is about 3x the arithmetic, which is why the CPU keeps the
-   sequential factorisation. `RodSolverConfig.linear_solver` selects the path.
+   a few microseconds. Each elimination works through its neighbours' 6x6 Cholesky factors. The
+   price is several times the arithmetic of the sequential factorisation, which is why the CPU
+   keeps that one. `RodSolverConfig.linear_solver` selects the path.
 3. `newton_shrink` and `apply_newton_step`: the trust region (no node moves more than
    `max_node_step_mm`) and the update of positions and normal forces, as in the sequential kernel.
 
 A row's coupling to the row above it is overwritten when that row is updated. So each reduction
 also saves the pre-update coupling in the slot of the eliminated row below (`cr_up`), which
-substitution reads. Rows at or beyond an environment's chain length are identity rows with a zero
-right-hand side, so every environment solves the same M rows.
+substitution reads, with that row's Cholesky factor (`cr_factor`). Rows at or beyond an
+environment's chain length are identity rows with a zero right-hand side, so every environment
+solves the same M rows.
 
 The results equal the sequential solve to rounding, not bit for bit: the elimination order
-differs. `tests/kernels/test_parallel_newton.py` checks both against a dense solve and against each
+differs. `tests/kernels/test_parallel_solvers.py` checks both against a dense solve and against each
 other. Units as in `kernels/rod_kernels.py`.
 """
 
@@ -42,8 +44,8 @@ vec6d = wp.types.vector(length=6, dtype=wp.float64)
 
 
 @wp.func
-def spd_inverse6(a: mat66d):
-    """Inverse of a symmetric positive definite 6x6 matrix (its lower triangle is read), via Cholesky."""
+def cholesky6(a: mat66d):
+    """Lower Cholesky factor c of a symmetric positive definite 6x6 matrix (a = c c^T; its lower triangle is read)."""
     low = mat66d()
     for j in range(6):
         d = a[j, j]
@@ -56,15 +58,46 @@ def spd_inverse6(a: mat66d):
             for k in range(j):
                 t = t - low[i, k] * low[j, k]
             low[i, j] = t / d
-    inv_low = mat66d()
-    for j in range(6):
-        inv_low[j, j] = F1 / low[j, j]
-        for i in range(j + 1, 6):
-            t = F0
-            for k in range(j, i):
-                t = t - low[i, k] * inv_low[k, j]
-            inv_low[i, j] = t / low[i, i]
-    return wp.transpose(inv_low) * inv_low
+    return low
+
+
+@wp.func
+def lower_solve6(c: mat66d, m: mat66d):
+    """c^-1 m for a lower-triangular c (forward substitution, column by column)."""
+    y = mat66d()
+    for col in range(6):
+        for i in range(6):
+            t = m[i, col]
+            for k in range(i):
+                t = t - c[i, k] * y[k, col]
+            y[i, col] = t / c[i, i]
+    return y
+
+
+@wp.func
+def lower_solve6v(c: mat66d, v: vec6d):
+    """c^-1 v for a lower-triangular c."""
+    y = vec6d()
+    for i in range(6):
+        t = v[i]
+        for k in range(i):
+            t = t - c[i, k] * y[k]
+        y[i] = t / c[i, i]
+    return y
+
+
+@wp.func
+def cholesky_solve6v(c: mat66d, v: vec6d):
+    """a^-1 v given the Cholesky factor c of a (a = c c^T)."""
+    y = lower_solve6v(c, v)
+    x = vec6d()
+    for ii in range(6):
+        i = 5 - ii
+        t = y[i]
+        for k in range(i + 1, 6):
+            t = t - c[k, i] * x[k]
+        x[i] = t / c[i, i]
+    return x
 
 
 @wp.func
@@ -221,6 +254,7 @@ def cr_reduce(
     cr_diag: wp.array2d(dtype=mat66d),
     cr_low: wp.array2d(dtype=mat66d),
     cr_up: wp.array2d(dtype=mat66d),
+    cr_factor: wp.array2d(dtype=mat66d),
     cr_rhs: wp.array2d(dtype=vec6d),
 ):
     """One level of cyclic reduction: row i ((i + 1) % 2 stride == 0) absorbs rows i -/+ stride."""
@@ -231,15 +265,21 @@ def cr_reduce(
     hi = i + stride
     low_i = cr_low[i, e]  # coupling (i, lo)
     cr_up[lo, e] = low_i  # kept for substitution: this slot is overwritten below
-    a = low_i * spd_inverse6(cr_diag[lo, e])
-    diag = cr_diag[i, e] - a * wp.transpose(low_i)
-    rhs = cr_rhs[i, e] - a * cr_rhs[lo, e]
-    new_low = -(a * cr_low[lo, e])  # coupling (i, lo - stride)
+    # With D_lo = c c^T and y = c^-1 low_i^T: low_i D_lo^-1 x = y^T (c^-1 x).
+    c = cholesky6(cr_diag[lo, e])
+    cr_factor[lo, e] = c  # row lo is eliminated at this level: substitution reuses its factor
+    y = lower_solve6(c, wp.transpose(low_i))
+    yt = wp.transpose(y)
+    diag = cr_diag[i, e] - yt * y
+    rhs = cr_rhs[i, e] - yt * lower_solve6v(c, cr_rhs[lo, e])
+    new_low = -(yt * lower_solve6(c, cr_low[lo, e]))  # coupling (i, lo - stride)
     if hi < num_rows:
-        low_hi = cr_low[hi, e]  # coupling (hi, i)
-        g = wp.transpose(low_hi) * spd_inverse6(cr_diag[hi, e])
-        diag = diag - g * low_hi
-        rhs = rhs - g * cr_rhs[hi, e]
+        low_hi = cr_low[hi, e]  # coupling (hi, i); low_hi^T D_hi^-1 x = w^T (c_hi^-1 x)
+        c_hi = cholesky6(cr_diag[hi, e])
+        w = lower_solve6(c_hi, low_hi)
+        wt = wp.transpose(w)
+        diag = diag - wt * w
+        rhs = rhs - wt * lower_solve6v(c_hi, cr_rhs[hi, e])
     cr_diag[i, e] = diag
     cr_low[i, e] = new_low
     cr_rhs[i, e] = rhs
@@ -253,6 +293,7 @@ def cr_substitute(
     cr_diag: wp.array2d(dtype=mat66d),
     cr_low: wp.array2d(dtype=mat66d),
     cr_up: wp.array2d(dtype=mat66d),
+    cr_factor: wp.array2d(dtype=mat66d),
     cr_rhs: wp.array2d(dtype=vec6d),
 ):
     """Solve the rows eliminated at this level from their already solved neighbours (in place in rhs)."""
@@ -262,9 +303,13 @@ def cr_substitute(
     r = cr_rhs[j, e]
     if j - stride >= 0:
         r = r - cr_low[j, e] * cr_rhs[j - stride, e]
+    c = mat66d()
     if j + stride < num_rows:
         r = r - wp.transpose(cr_up[j, e]) * cr_rhs[j + stride, e]
-    cr_rhs[j, e] = spd_inverse6(cr_diag[j, e]) * r
+        c = cr_factor[j, e]  # factored by row j + stride when it eliminated this row
+    else:
+        c = cholesky6(cr_diag[j, e])  # the last row, or one without a row above: never factored
+    cr_rhs[j, e] = cholesky_solve6v(c, r)
 
 
 @wp.func

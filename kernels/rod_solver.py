@@ -335,7 +335,7 @@ class RodSolver:
         self.rhs = z((n, e), wp.vec3d)
         if self.config.linear_solver == "cyclic_reduction":  # 6x6 blocks of node pairs (parallel_newton.py)
             m = (n + 1) // 2
-            self.cr_diag, self.cr_low, self.cr_up = (z((m, e), PN.mat66d) for _ in range(3))
+            self.cr_diag, self.cr_low, self.cr_up, self.cr_factor = (z((m, e), PN.mat66d) for _ in range(4))
             self.cr_rhs = z((m, e), PN.vec6d)
             self.cr_shrink = z(e, wp.float64)
         if self.config.frames_solver == "parallel_scan":  # kernels/parallel_frames.py
@@ -837,7 +837,7 @@ class RodSolver:
             )
             return
         m = self.cr_rhs.shape[0]
-        cr = [self.cr_diag, self.cr_low, self.cr_up, self.cr_rhs]
+        cr = [self.cr_diag, self.cr_low, self.cr_up, self.cr_factor, self.cr_rhs]
         wp.launch(
             PN.assemble_pairs,
             dim=(e, m),

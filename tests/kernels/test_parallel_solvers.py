@@ -94,7 +94,7 @@ def test_cyclic_reduction_solves_the_sequential_system():
         assert np.array_equal(a, a.T), f"env {env_i}: the paired system is not symmetric"
         assert np.linalg.eigvalsh(a).min() > 0, f"env {env_i}: the paired system is not positive definite"
         dense_x.append(np.linalg.solve(a, rhs[:, env_i].reshape(-1)))
-    cr = [solver.cr_diag, solver.cr_low, solver.cr_up, solver.cr_rhs]
+    cr = [solver.cr_diag, solver.cr_low, solver.cr_up, solver.cr_factor, solver.cr_rhs]
     stride = 1
     while 2 * stride <= m:
         wp.launch(PN.cr_reduce, dim=(e, m), inputs=[stride, m, fault, *cr])
