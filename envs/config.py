@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 
 from envs.anatomy.patients import list_patients
 from envs.tasks import TASK_NAMES
@@ -98,6 +98,10 @@ class EnvConfig:
     @property
     def dt(self) -> float:
         return 1.0 / self.control_hz
+
+    def with_rod(self, **changes) -> EnvConfig:
+        """A copy with these `RodSolverConfig` fields changed (validated by it)."""
+        return replace(self, rod=replace(self.rod, **changes))
 
     @classmethod
     def from_dict(cls, values: dict) -> EnvConfig:

@@ -8,8 +8,6 @@ the state (a tiny displacement gives a tiny change), the property that makes dev
 
 from __future__ import annotations
 
-import dataclasses
-
 import numpy as np
 import torch
 
@@ -39,7 +37,7 @@ def run_parity(
     with `RodSolverConfig` values changed (`rod_options`, e.g. the parallel solver paths)."""
     config = EnvConfig(patients=("P01", "P02"))
     if rod_options:
-        config = dataclasses.replace(config, rod=dataclasses.replace(config.rod, **rod_options))
+        config = config.with_rod(**rod_options)
     env = ThromboNavEnv(batch_size=[4], device=device, config=config, seed=7)
     td = env.reset()
     if perturb_mm:

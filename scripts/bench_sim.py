@@ -21,7 +21,6 @@ the shared wall field (all patients) is reported once as `shared_field_bytes`.
 """
 
 import argparse
-import dataclasses
 import json
 import sys
 import time
@@ -64,8 +63,7 @@ def bench(
     paths: str = "sequential",
 ) -> list[dict]:
     base = EnvConfig()
-    rod = dataclasses.replace(base.rod, cpu_threads=cpu_threads, cpu_graphs=cpu_graphs, **SOLVER_PATHS[paths])
-    config = dataclasses.replace(base, rod=rod)
+    config = base.with_rod(cpu_threads=cpu_threads, cpu_graphs=cpu_graphs, **SOLVER_PATHS[paths])
     env = ThromboNavEnv(batch_size=[num_envs], device=device, config=config, seed=seed)
     sim = env.sim
     gen = torch.Generator(device=env.device).manual_seed(seed)

@@ -18,7 +18,6 @@ Two profiles per batch size, printed as tables and written as JSON:
 
 import argparse
 import contextlib
-import dataclasses
 import json
 import sys
 import time
@@ -70,8 +69,7 @@ def _timed_launches(totals: dict[str, float]):
 def kernel_profile(num_envs: int, device: str, steps: int, seed: int, paths: str = "sequential") -> list[dict]:
     """Device (or, on CPU, host) time per solver kernel and environment step, CUDA graphs off."""
     base = EnvConfig()
-    rod = dataclasses.replace(base.rod, cuda_graphs=False, cpu_graphs=False, cpu_threads=1, **SOLVER_PATHS[paths])
-    config = dataclasses.replace(base, rod=rod)
+    config = base.with_rod(cuda_graphs=False, cpu_graphs=False, cpu_threads=1, **SOLVER_PATHS[paths])
     env = ThromboNavEnv(batch_size=[num_envs], device=device, seed=seed, config=config)
     gen = torch.Generator(device=env.device).manual_seed(seed)
     env.reset()

@@ -13,7 +13,6 @@ near 100% (it is mostly pushing), the branch-selecting tasks lower.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import sys
 import time
@@ -55,7 +54,7 @@ def main(argv: list[str] | None = None) -> int:
     for task in args.tasks:
         config = EnvConfig(tasks=(task,), patients=tuple(args.patients), augment=not args.no_augment)
         if args.substeps is not None:
-            config = dataclasses.replace(config, rod=dataclasses.replace(config.rod, substeps=args.substeps))
+            config = config.with_rod(substeps=args.substeps)
         env = ThromboNavEnv(batch_size=[min(args.num_envs, args.episodes)], config=config, seed=args.seed)
         started = time.monotonic()
         summary = evaluate(env, ScriptedController(env), args.episodes, seed=args.seed)[task]

@@ -6,7 +6,6 @@ Prints a JSON report (faults, non-finite steps, worst wall penetration, time); -
 """
 
 import argparse
-import dataclasses
 import json
 import sys
 from pathlib import Path
@@ -34,7 +33,7 @@ def main() -> int:
         parser.error(f"--substeps must be >= 1, got {args.substeps}")
     config = EnvConfig()
     if args.substeps is not None:
-        config = dataclasses.replace(config, rod=dataclasses.replace(config.rod, substeps=args.substeps))
+        config = config.with_rod(substeps=args.substeps)
     report = run_soak(
         args.num_envs, args.steps, device=args.device, seed=args.seed, config=config, check_every=args.check_every
     )

@@ -59,11 +59,10 @@ def parse_rod_options(items: list[str]) -> dict:
 
 
 def _config(substeps: int, live: bool = False) -> EnvConfig:
-    base = EnvConfig()
-    rod = dataclasses.replace(base.rod, substeps=substeps, **ROD_OPTIONS)
+    config = EnvConfig().with_rod(substeps=substeps, **ROD_OPTIONS)
     if live:  # one thread, graphs off: the sub-step count is switched on a live solver
-        rod = dataclasses.replace(rod, cpu_threads=1, cpu_graphs=False, cuda_graphs=False)
-    return dataclasses.replace(base, rod=rod)
+        config = config.with_rod(cpu_threads=1, cpu_graphs=False, cuda_graphs=False)
+    return config
 
 
 def one_step_states(substeps: list[int], num_envs: int, pushes: int, seed: int, device: str) -> dict[int, dict]:

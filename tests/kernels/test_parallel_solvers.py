@@ -40,8 +40,7 @@ FIRST_STEP_TOLERANCE_MM = 1e-5  # as scripts/gpu_check.py's first parity step
 
 def _env(num_envs: int = 4, **rod_options) -> ThromboNavEnv:
     base = EnvConfig(patients=("P01", "P02"))
-    rod = dataclasses.replace(base.rod, cpu_threads=1, **rod_options)
-    return ThromboNavEnv(batch_size=[num_envs], config=dataclasses.replace(base, rod=rod), seed=7)
+    return ThromboNavEnv(batch_size=[num_envs], config=base.with_rod(cpu_threads=1, **rod_options), seed=7)
 
 
 def _push(env: ThromboNavEnv, td, steps: int):
@@ -51,7 +50,7 @@ def _push(env: ThromboNavEnv, td, steps: int):
     return td
 
 
-def _system_inputs(solver, fault):
+def _system_inputs(solver):
     cfg = solver.config
     terms = [
         wp.float64(1.0 / 75.0),
@@ -74,7 +73,7 @@ def test_cyclic_reduction_solves_the_sequential_system():
     _push(env, env.reset(), 3)
     solver, fault = env.sim.solver, env.sim.state.fault
     e, m = solver.num_envs, solver.cr_rhs.shape[0]
-    terms, chain = _system_inputs(solver, fault)
+    terms, chain = _system_inputs(solver)
     md = solver.model
     wp.launch(
         PN.assemble_pairs,
@@ -233,7 +232,7 @@ def test_channel_and_friction_with_parallel_paths(parallel_default):
 
 def test_short_soak_with_parallel_paths():
     base = EnvConfig()
-    config = dataclasses.replace(base, rod=dataclasses.replace(base.rod, **PARALLEL))
+    config = base.with_rod(**PARALLEL)
     report = run_soak(num_envs=8, steps=40, seed=1, config=config, check_every=5)
     assert report.faults == 0 and report.non_finite_steps == 0, report
     assert report.worst_penetration_mm <= 0.1, report

@@ -31,7 +31,6 @@ def test_rayleigh_damping_holds_over_several_newton_iterations(monkeypatch):
 def test_post_reset_relaxation_ignores_stiffness_damping():
     """Settling seeks the rest state, so the damping (0.2 s time constant) must not slow it: the
     relaxed starts are bitwise those of an undamped configuration; the first step then differs."""
-    import dataclasses
 
     import torch
 
@@ -41,7 +40,7 @@ def test_post_reset_relaxation_ignores_stiffness_damping():
     x = {}
     for beta in (0.0, 0.2):
         base = EnvConfig(patients=("P01",))
-        config = dataclasses.replace(base, rod=dataclasses.replace(base.rod, stiffness_damping_s=beta))
+        config = base.with_rod(stiffness_damping_s=beta)
         env = ThromboNavEnv(batch_size=[2], config=config, seed=5)
         td = env.reset()
         start = env.sim.x.clone()
