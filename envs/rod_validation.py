@@ -124,7 +124,10 @@ def friction_resistance() -> CaseResult:
     vasc = channel_vasculature(None)
     bench, _ = _channel_bench(
         vasc,
-        RodSolverConfig(friction=mu),
+        # Without stiffness damping: under it the clamp's node entries (every 2 mm of feed, 0.2 s, the
+        # damping's own time scale) leave viscous transients in the base segment, so its elastic
+        # compression alone no longer equals the push.
+        RodSolverConfig(friction=mu, stiffness_damping_s=0.0),
         wire=wire,
         catheter=uniform_device(neuron_max_088(), 300.0, 31),
         start=(0.0, -offset, 0.0),

@@ -316,7 +316,8 @@ def _zero_crossings(t: np.ndarray, z: np.ndarray) -> np.ndarray:
 
 def first_bending_frequency() -> CaseResult:
     """Free vibration of a cantilever: first period within 3% of Euler-Bernoulli (beta_1 L = 1.8751)."""
-    t, z, omega, _ = _released_cantilever(RodSolverConfig(substeps=1, velocity_damping=0.0), cycles=2.5)
+    undamped = RodSolverConfig(substeps=1, velocity_damping=0.0, stiffness_damping_s=0.0)
+    t, z, omega, _ = _released_cantilever(undamped, cycles=2.5)
     period = 2 * math.pi / omega
     measured = 2.0 * float(np.mean(np.diff(_zero_crossings(t, z))))
     return _result(

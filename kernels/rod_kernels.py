@@ -273,11 +273,17 @@ def place_kinematic_nodes(
     force: wp.array2d(dtype=wp.float32),
     node_class: wp.array2d(dtype=wp.int32),
     wall_qgap: wp.array2d(dtype=wp.float64),
+    x_start: wp.array2d(dtype=wp.vec3d),
 ):
-    """Nodes in the sheath follow the insertion axis; guidewire nodes inside the catheter follow its centreline."""
+    """Nodes in the sheath follow the insertion axis; guidewire nodes inside the catheter follow its centreline.
+
+    `x_start` keeps every node's position from before this placement: the sub-step's displacement
+    of a kinematic node (the feed), which the Rayleigh damping of its elastic terms must see.
+    """
     e, g = wp.tid()
     if fault[e] != 0:  # frozen (another environment's relaxation) or faulted: left as it is
         return
+    x_start[e, g] = x[e, g]
     dev = int(0)
     if g >= n_cath:
         dev = 1
@@ -323,6 +329,7 @@ def gather_chain(
     v: wp.array2d(dtype=wp.vec3d),
     force: wp.array2d(dtype=wp.float32),
     ext_force: wp.array2d(dtype=wp.vec3d),
+    x_start: wp.array2d(dtype=wp.vec3d),
     ch_x: wp.array2d(dtype=wp.vec3d),
     ch_x0: wp.array2d(dtype=wp.vec3d),
     ch_v0: wp.array2d(dtype=wp.vec3d),
@@ -370,6 +377,7 @@ def gather_chain(
     free = int(1)
     if p < chain_info[e, 5]:
         free = 0
+        ch_x0[e, p] = x_start[e, g]  # before placement: its feed is a displacement (damping, `stretch_term`)
     ch_free[e, p] = free
     # Rest length to the next chain node: material spacing inside a device, depth gap at the junction.
     if p < n - 1:

@@ -321,6 +321,7 @@ class RodSolver:
         self.chain_info = z((e, 8), wp.int32)
         self.feed_vel = z((e, 2), wp.float64)
         self.ch_x, self.ch_x0, self.ch_v0 = (z((e, n), wp.vec3d) for _ in range(3))
+        self.x_start = z((e, n), wp.vec3d)  # node positions before each sub-step's placement
         self.ch_depth, self.ch_len, self.ch_mass = (z((e, n), wp.float64) for _ in range(3))
         self.ch_radius, self.ch_force0, self.ch_B, self.ch_gap, self.ch_fn = (z((e, n), wp.float64) for _ in range(5))
         self.ch_free = z((e, n), wp.int32)
@@ -563,6 +564,7 @@ class RodSolver:
                 state.contact_force,
                 state.node_class,
                 state.wall_qgap,
+                self.x_start,
             ],
             device=md.device,
         )
@@ -635,6 +637,7 @@ class RodSolver:
                 state.v,
                 state.contact_force,
                 control.external_force,
+                self.x_start,
             ],
             outputs=[
                 self.ch_x,
