@@ -149,24 +149,13 @@ def friction_resistance() -> CaseResult:
     forces = []
     for _ in range(4):
         bench.steps(1)
-        forces.append(_base_axial_force(bench, wire))
+        forces.append(bench.base_axial_force(WIRE, wire))
     depth = bench.depths(WIRE)
     normal = float(-load[0, wire_nodes[depth > 1e-9], 1].sum())
     expected = mu * normal
     measured = float(np.mean(forces))
     err = abs(measured / expected - 1.0)
     return _result("friction_resistance", err, 0.05, f"base force {measured:.3f} vs mu N = {expected:.3f} mN")
-
-
-def _base_axial_force(bench: Bench, wire) -> float:
-    """Compression of the first free wire segment (the push the sheath delivers), kg mm/s^2."""
-    depth = bench.depths(WIRE)
-    x = bench.nodes(WIRE)
-    j = int(np.argmax(depth > 1e-9))
-    s = bench.model.node_s_np[bench.model.device_slice(WIRE)]
-    rest = s[j] - s[j - 1]
-    stretch = np.linalg.norm(x[j] - x[j - 1]) - rest
-    return float(-wire.axial_stiffness / rest * stretch)
 
 
 WALL_CASES = {

@@ -124,6 +124,16 @@ class Bench:
             prev = now
         return max_steps
 
+    def base_axial_force(self, dev: int, spec: DeviceSpec) -> float:
+        """Compression of the device's first free segment: the push the sheath delivers, kg mm/s^2 (mN)."""
+        depth = self.depths(dev)
+        x = self.nodes(dev)
+        j = int(np.argmax(depth > 1e-9))
+        s = self.model.node_s_np[self.model.device_slice(dev)]
+        rest = s[j] - s[j - 1]
+        stretch = np.linalg.norm(x[j] - x[j - 1]) - rest
+        return float(-spec.axial_stiffness / rest * stretch)
+
     def nodes(self, dev: int) -> np.ndarray:
         return self.state.x.numpy()[0, self.model.device_slice(dev)]
 
@@ -212,9 +222,9 @@ def _tip_angle_deg(nodes: np.ndarray, s: np.ndarray, curved_from: float) -> floa
     return math.degrees(math.acos(np.clip(cos, -1.0, 1.0)))
 
 
-def _jtip_bench() -> tuple[Bench, DeviceSpec]:
+def _jtip_bench(config: RodSolverConfig | None = None) -> tuple[Bench, DeviceSpec]:
     wire = guidewire_035(length_mm=300.0, num_nodes=120)
-    bench = Bench(_parked_catheter(), wire)
+    bench = Bench(_parked_catheter(), wire, config)
     bench.insert(0.0, bench.node_at_depth_zero(WIRE, 80.0))
     return bench, wire
 
@@ -261,10 +271,8 @@ def precurved_tip_load_and_recover() -> CaseResult:
     )
 
 
-def torsion_transmission() -> CaseResult:
-    """Rotating the proximal end by 90 degrees swings the J-tip's plane by 90 degrees (within 1)."""
-    bench, wire = _jtip_bench()
-    bench.settle()
+def _tip_plane_swing(bench: Bench, wire: DeviceSpec, rate_rad_s: float, steps: int, settle: bool) -> float:
+    """Degrees the J-tip's plane turns about the insertion axis (+x) while the hub rolls at `rate_rad_s`."""
     s = bench.model.node_s_np[bench.model.device_slice(WIRE)]
     j = int(np.searchsorted(s, wire.length_mm - wire.tip_arc_length_mm))
 
@@ -274,15 +282,22 @@ def torsion_transmission() -> CaseResult:
         return d[1:] / np.linalg.norm(d[1:])
 
     before = plane_dir()
-    turn = math.pi / 2
     rot = np.zeros((1, 2))
-    rot[0, WIRE] = turn / ENV_DT
+    rot[0, WIRE] = rate_rad_s
     bench.control.rotation_rad_s.assign(rot)
-    bench.steps(1)
+    bench.steps(steps)
     bench.control.rotation_rad_s.zero_()
-    bench.settle()
+    if settle:
+        bench.settle()
     after = plane_dir()
-    swing = math.degrees(math.atan2(before[0] * after[1] - before[1] * after[0], before @ after))
+    return math.degrees(math.atan2(before[0] * after[1] - before[1] * after[0], before @ after))
+
+
+def torsion_transmission() -> CaseResult:
+    """Rotating the proximal end by 90 degrees swings the J-tip's plane by 90 degrees (within 1)."""
+    bench, wire = _jtip_bench()
+    bench.settle()
+    swing = _tip_plane_swing(bench, wire, (math.pi / 2) / ENV_DT, 1, settle=True)
     return _result("torsion_transmission", abs(swing - 90.0), 1.0, f"tip plane swung {swing:.3f} deg for 90 deg")
 
 
@@ -353,6 +368,58 @@ def rayleigh_damping_decay() -> CaseResult:
     )
 
 
+#: stEVE's Rayleigh stiffness coefficient (SOFA's rayleighStiffness), s.
+STEVE_BETA_S = 0.2
+
+
+def _steve_damped(beta_s: float = STEVE_BETA_S) -> RodSolverConfig:
+    return RodSolverConfig(stiffness_damping_s=beta_s, newton_iterations=2)
+
+
+def damped_free_feed() -> CaseResult:
+    """A wire fed at 40 mm/s in free space moves rigidly, so under stiffness damping (which damps
+    deformation rates only) the sheath pushes with no force: worst base force within 1 mN.
+
+    The clamp's nodes move with the feed inside each sub-step; were their motion not seen by the
+    damping, the first free segment would carry beta k v (~27 N here).
+    """
+    wire = guidewire_035(length_mm=300.0, num_nodes=120)
+    bench = Bench(_parked_catheter(), wire, _steve_damped())
+    bench.insert(0.0, bench.node_at_depth_zero(WIRE, 80.0))
+    bench.settle()
+    speed = 40.0
+    bench.control.translation_mm_s.assign(np.array([[0.0, speed]]))
+    worst = 0.0
+    for _ in range(8):
+        bench.steps(1)
+        worst = max(worst, abs(bench.base_axial_force(WIRE, wire)))
+    return _result(
+        "damped_free_feed", worst, 1.0, f"worst base force {worst:.4f} mN at {speed:g} mm/s (beta {STEVE_BETA_S} s)"
+    )
+
+
+def damped_tip_roll() -> CaseResult:
+    """Rolling the hub at 180 deg/s for 6 steps: stiffness damping must not hold the J-tip's rest shape
+    back (SOFA's corotational beams damp deformation, not a rest shape carried round by the twist):
+    its swing within 10% of the undamped one.
+
+    Known to fail (`KNOWN_FAILURES`): the bending term damps the rate of the turning vector in world
+    coordinates, which a rolling curved tip changes without deforming, so the roll is damped too.
+    """
+    swings = []
+    for beta in (0.0, STEVE_BETA_S):
+        bench, wire = _jtip_bench(_steve_damped(beta))
+        bench.settle()
+        swings.append(_tip_plane_swing(bench, wire, math.pi, 6, settle=False))
+    undamped, damped = swings
+    return _result(
+        "damped_tip_roll",
+        abs(damped / undamped - 1.0),
+        0.1,
+        f"tip plane swung {damped:.1f} deg damped vs {undamped:.1f} deg undamped (hub 144 deg)",
+    )
+
+
 def coaxial_overlap_stiffness() -> CaseResult:
     """Wire fully inside the catheter: tip deflection matches P L^3 / (3 (EI_cath + EI_wire)) within 2%,
     and the wire nodes lie on the catheter centreline."""
@@ -409,6 +476,11 @@ def _point_polyline_distance(p: np.ndarray, line: np.ndarray) -> float:
     return float(np.min(np.linalg.norm(a + ab * t[:, None] - p, axis=1)))
 
 
+#: Cases that fail for a documented reason in the model (the test suite expects them to fail).
+KNOWN_FAILURES = {
+    "damped_tip_roll": "Rayleigh bending damping is not corotational: it damps a curved tip's roll (damped_tip_roll)",
+}
+
 BEAM_CASES: dict[str, Callable[[], CaseResult]] = {
     "cantilever_small_deflection": cantilever_small_deflection,
     "cantilever_large_deflection": cantilever_large_deflection,
@@ -417,6 +489,8 @@ BEAM_CASES: dict[str, Callable[[], CaseResult]] = {
     "torsion_transmission": torsion_transmission,
     "first_bending_frequency": first_bending_frequency,
     "rayleigh_damping_decay": rayleigh_damping_decay,
+    "damped_free_feed": damped_free_feed,
+    "damped_tip_roll": damped_tip_roll,
     "coaxial_overlap_stiffness": coaxial_overlap_stiffness,
     "coaxial_wire_leading": coaxial_wire_leading,
 }

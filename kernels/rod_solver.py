@@ -34,9 +34,11 @@ not XPBD/Gauss-Seidel: at an axial-to-bending stiffness ratio of ~500 per elemen
 slowly that the rod goes soft (RODS.md); a direct solve is exact at any stiffness ratio, and backward
 Euler is unconditionally stable at the 7.5 Hz control step. Stable is not converged, though: with the
 default light damping, how far a pushed device moves in one step still depends on the sub-step count
-at 80 sub-steps (`scripts/study_substeps.py`, BENCHMARKS.md). With SOFA's Rayleigh stiffness damping
-as stEVE's scenes set it (`stiffness_damping_s = 0.2`: the dissipation potential (beta / 2h)|dx|^2_K
-of the elastic terms, contact excluded as SOFA's constraints are) it converges by 20-40 sub-steps.
+at 80 sub-steps (`scripts/study_substeps.py`, BENCHMARKS.md). SOFA's Rayleigh stiffness damping at
+stEVE's value (`stiffness_damping_s = 0.2`: the dissipation potential (beta / 2h)|dx|^2_K of the
+elastic terms, contact excluded as SOFA's constraints are; the sheath's kinematic nodes contribute
+their feed to dx) converges much sooner, but it is not the default: unlike SOFA's corotational beams
+it also damps a curved tip's roll (reference case `damped_tip_roll`, a known failure).
 `linear_solver = "cyclic_reduction"` solves the same Newton system as parallel work within each
 environment (`kernels/parallel_newton.py`), and `frames_solver = "parallel_scan"` does the same for
 the frames, twist step and rest turning (`kernels/parallel_frames.py`). Both are for GPUs, where

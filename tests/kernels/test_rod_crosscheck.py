@@ -7,6 +7,7 @@ PyElastica is a dev dependency: if it is missing the tests fail (not skip), sayi
 import pytest
 
 from kernels.elastica_crosscheck import CROSSCHECK_CASES, require_pyelastica
+from tests.kernels.case_params import case_params
 
 # A genuine discrepancy of our solver, kept visible rather than loosened: for a load normal to the
 # J-tip plane our tip is ~3.6% of L from PyElastica (which agrees with the Kirchhoff rod to 0.02%).
@@ -26,15 +27,7 @@ def pyelastica():
         pytest.fail(str(exc), pytrace=False)
 
 
-@pytest.mark.parametrize(
-    "name",
-    [
-        pytest.param(name, marks=pytest.mark.xfail(strict=True, reason=KNOWN_DISCREPANCIES[name]))
-        if name in KNOWN_DISCREPANCIES
-        else name
-        for name in CROSSCHECK_CASES
-    ],
-)
+@pytest.mark.parametrize("name", case_params(CROSSCHECK_CASES, KNOWN_DISCREPANCIES))
 def test_crosscheck_case(pyelastica, name):
     result = CROSSCHECK_CASES[name]()
     assert result.passed, (
