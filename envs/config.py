@@ -53,6 +53,12 @@ class EnvConfig:
     #: step (the draw is route finding in numpy, ~1 ms an episode). The episodes are the same either
     #: way; None means on for CUDA (where the draws overlap the GPU's work) and off for the CPU.
     predraw_episodes: bool | None = None
+    #: Also relax each predrawn episode's start ahead of its reset, in a second simulator batch of the
+    #: same size (on CUDA on a side stream, where the relaxation overlaps the step), so that a reset
+    #: copies a relaxed state in instead of running the relaxation (half a step on the GPU, however
+    #: few environments reset). The states are bitwise the same either way; it doubles the rods'
+    #: memory and needs the predraw. Off by default until measured on a GPU (scripts/bench_sim.py).
+    presettle_episodes: bool = False
     reward: RewardConfig = field(default_factory=RewardConfig)
     rod: RodSolverConfig = field(default_factory=RodSolverConfig)
 
@@ -80,7 +86,10 @@ class EnvConfig:
             ("tip_device", self.tip_device in TIP_DEVICES, f"one of {TIP_DEVICES}"),
             ("episode_schedule", self.episode_schedule in EPISODE_SCHEDULES, f"one of {EPISODE_SCHEDULES}"),
             ("predraw_episodes", isinstance(self.predraw_episodes, bool | None), "None, True or False"),
+            ("presettle_episodes", isinstance(self.presettle_episodes, bool), "True or False"),
         ]
+        if self.presettle_episodes and self.predraw_episodes is False:
+            checks.append(("presettle_episodes", False, "False while predraw_episodes = False (it relaxes predraws)"))
         limit = self.max_start_target_path_mm
         checks.append(
             (

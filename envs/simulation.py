@@ -195,8 +195,19 @@ class BatchSimulator:
         return torch.where(free, pen, torch.full_like(pen, -1e9)).amax(dim=1)
 
     # ------------------------------------------------------------------------------ reset / step
-    def reset(self, env_ids: np.ndarray, starts: Sequence[EpisodeStart], targets_mm: np.ndarray) -> None:
-        """Place the devices of `env_ids` along their routes, and snap their (scaled) targets."""
+    def reset(
+        self,
+        env_ids: np.ndarray,
+        starts: Sequence[EpisodeStart],
+        targets_mm: np.ndarray | None,
+        relaxed: BatchSimulator | None = None,
+    ) -> None:
+        """Place the devices of `env_ids` along their routes and relax them; snap their (scaled) targets.
+
+        With `relaxed`, a simulator of the same size whose rows `env_ids` were reset to these same
+        starts, the relaxed devices are copied from it instead (`EnvConfig.presettle_episodes`).
+        `targets_mm` None leaves the targets as they are (a batch that only relaxes starts).
+        """
         env_ids = np.asarray(env_ids, dtype=np.int64)
         if len(env_ids) == 0:
             return
@@ -225,13 +236,28 @@ class BatchSimulator:
         order = np.argsort(env_ids)  # the solver takes routes in env order
         inserted = np.array([[s.catheter_inserted_mm, s.wire_inserted_mm] for s in starts])
         inserted = np.minimum(inserted, self.model.max_inserted_np)
-        self.solver.reset(self.state, self.scene, mask, [routes[k] for k in order], inserted[order])
-        self.solver.settle(self.state, self.scene, mask, self.settle_substeps, self.settle_dt)
+        if relaxed is None:
+            self.solver.reset(self.state, self.scene, mask, [routes[k] for k in order], inserted[order])
+            self.solver.settle(self.state, self.scene, mask, self.settle_substeps, self.settle_dt)
+        else:
+            self.copy_rods_from(relaxed, ids)
+        if targets_mm is None:
+            return
         # Targets are snapped once per episode.
         tv, ta = self.paths.project(np.asarray(targets_mm), patient, scale)
         tv_t, ta_t = wp.to_torch(self.target_vessel), wp.to_torch(self.target_arc)
         tv_t[ids] = torch.as_tensor(tv, dtype=torch.int32, device=self.torch_device)
         ta_t[ids] = torch.as_tensor(ta, dtype=torch.float32, device=self.torch_device)
+
+    def copy_rods_from(self, other: BatchSimulator, ids: torch.Tensor) -> None:
+        """Rows `ids` of every rod state array from `other` (same size and devices), on the device."""
+        if other.num_envs != self.num_envs or other.model.num_nodes != self.model.num_nodes:
+            raise ValueError(
+                f"copy_rods_from: a batch of {other.num_envs} x {other.model.num_nodes} nodes into "
+                f"{self.num_envs} x {self.model.num_nodes}"
+            )
+        for name, arr in vars(self.state).items():
+            wp.to_torch(arr)[ids] = wp.to_torch(getattr(other.state, name))[ids]
 
     def step(self, translation_mm_s: torch.Tensor, rotation_rad_s: torch.Tensor, dt: float) -> None:
         """Advance every environment by `dt` seconds under (E, 2) proximal velocities.

@@ -50,6 +50,7 @@ from envs.anatomy import load_patient
 from envs.anatomy.pathfinder import Pathfinder
 from envs.config import EnvConfig
 from envs.fluoroscopy import CArmView, normalisation_box, normalise
+from envs.relaxed_starts import RelaxedStarts
 from envs.simulation import BatchSimulator, EpisodeStart
 from envs.tasks import get_task
 
@@ -176,9 +177,11 @@ class ThromboNavEnv(EnvBase):
         self.seed_value = 0
         # Episodes drawn ahead of their reset: env id -> (episode number, draw), and the envs to refill.
         predraw = self.config.predraw_episodes
-        self.predraw = dev.type == "cuda" if predraw is None else bool(predraw)
+        presettle = self.config.presettle_episodes
+        self.predraw = presettle or (dev.type == "cuda" if predraw is None else bool(predraw))
         self._predrawn: dict[int, tuple[int, tuple]] = {}
         self._predraw_queue: collections.deque[int] = collections.deque()
+        self.relaxed_starts = RelaxedStarts(self.sim) if presettle else None
 
     # ---------------------------------------------------------------------------------- seeding
     def _set_seed(self, seed: int | None) -> int | None:
@@ -186,6 +189,8 @@ class ThromboNavEnv(EnvBase):
         self.episode_count[:] = 0
         self._predrawn.clear()
         self._predraw_queue.clear()
+        if getattr(self, "relaxed_starts", None) is not None:
+            self.relaxed_starts.clear()
         return seed
 
     def episode_index(self, env_id: int) -> int:
@@ -240,13 +245,18 @@ class ThromboNavEnv(EnvBase):
         """Draw ahead the next episodes of recently reset envs, a few per step (twice the mean reset
         rate), so that a full reset of every env does not stall the following step."""
         budget = 2 * math.ceil(self.num_envs / self.config.max_steps) + 8
+        drawn = []
         while self._predraw_queue and budget > 0:
             env_id = self._predraw_queue.popleft()
             number = int(self.episode_count[env_id])
             if self._predrawn.get(env_id, (None,))[0] == number:
                 continue  # queued twice (reset again before its refill): already drawn
             self._predrawn[env_id] = (number, self._draw_episode(env_id))
+            drawn.append(env_id)
             budget -= 1
+        if self.relaxed_starts is not None and drawn:
+            numbers = np.array([self._predrawn[i][0] for i in drawn])
+            self.relaxed_starts.relax(np.array(drawn), numbers, [self._predrawn[i][1][0] for i in drawn])
 
     #: Redraws allowed for `EnvConfig.max_start_target_path_mm` before giving up with an error.
     MAX_START_TARGET_DRAWS = 1000
@@ -279,8 +289,19 @@ class ThromboNavEnv(EnvBase):
         return self._observe(reward=None, done=None)
 
     def _reset_envs(self, env_ids: np.ndarray) -> None:
+        numbers = self.episode_count[env_ids].copy()
         starts, targets, radii, tasks, patients, boxes = self._draw_episodes(env_ids)
-        self.sim.reset(env_ids, starts, targets)
+        ready = np.zeros(len(env_ids), dtype=bool)
+        if self.relaxed_starts is not None:
+            ready = self.relaxed_starts.ready(env_ids, numbers)
+
+        def subset(group):
+            return env_ids[group], [starts[k] for k in np.flatnonzero(group)], targets[group]
+
+        if not ready.all():
+            self.sim.reset(*subset(~ready))
+        if ready.any():
+            self.relaxed_starts.reset_from(self.sim, *subset(ready))
         ids = torch.as_tensor(env_ids, device=self.device)
         dev = self.device
         self.task_index[ids] = torch.as_tensor(tasks, device=dev)

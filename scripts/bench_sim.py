@@ -14,6 +14,10 @@ side by side in one process:
 `--paths` names one or more combinations of the per-environment solver paths (`SOLVER_PATHS` in
 `kernels/rod_solver.py`: sequential, cyclic_reduction, parallel_scan, parallel = both), measured
 side by side at every batch size (e.g. `--paths sequential parallel`).
+`--presettle off on` measures the TorchRL step without and with `EnvConfig.presettle_episodes`
+(each environment's next start relaxed ahead, on a side CUDA stream), side by side. `--staggered`
+first spreads the episodes over their length, as in a long run, so that about E / max_steps
+environments reset every step (without it, a fresh batch rarely resets within the timed steps).
 
 The JSON is a list of {"device", "num_envs", "env_steps_per_s", "mem_bytes_per_env", "interface", ...}.
 `mem_bytes_per_env` counts the per-environment Warp and torch buffers of the simulator and env;
@@ -47,6 +51,16 @@ def _array_bytes(obj) -> int:
     return total
 
 
+def _simulator_bytes(sim) -> int:
+    return (
+        _array_bytes(sim.solver)
+        + sum(_array_bytes(shard) for _, _, shard in sim.solver.shards)  # CPU shards' scratch
+        + _array_bytes(sim.state)
+        + _array_bytes(sim.control)
+        + _array_bytes(sim)
+    )
+
+
 def _sync(device: torch.device) -> None:
     if device.type == "cuda":
         torch.cuda.synchronize()
@@ -61,20 +75,16 @@ def bench(
     cpu_threads: int = 0,
     cpu_graphs: bool = True,
     paths: str = "sequential",
+    presettle: bool = False,
+    staggered: bool = False,
 ) -> list[dict]:
-    base = EnvConfig()
+    base = EnvConfig(presettle_episodes=presettle)
     config = base.with_rod(cpu_threads=cpu_threads, cpu_graphs=cpu_graphs, **SOLVER_PATHS[paths])
     env = ThromboNavEnv(batch_size=[num_envs], device=device, config=config, seed=seed)
     sim = env.sim
     gen = torch.Generator(device=env.device).manual_seed(seed)
-    mem = (
-        _array_bytes(sim.solver)
-        + sum(_array_bytes(shard) for _, _, shard in sim.solver.shards)  # CPU shards' scratch
-        + _array_bytes(sim.state)
-        + _array_bytes(sim.control)
-        + _array_bytes(sim)
-        + _array_bytes(env)
-    ) / num_envs
+    sims = [sim] + ([env.relaxed_starts.batch] if env.relaxed_starts is not None else [])
+    mem = (sum(_simulator_bytes(s) for s in sims) + _array_bytes(env)) / num_envs
     field_bytes = sum(v.capacity for v in vars(sim.walls.field).values() if isinstance(v, wp.array))
     rows = []
     t0 = time.perf_counter()
@@ -93,6 +103,10 @@ def bench(
     raw = num_envs * steps / (time.perf_counter() - t0)
     # Through TorchRL, with auto-reset.
     td = env.reset()
+    if staggered:
+        max_steps = env.config.max_steps
+        env.step_count[:] = torch.randint(0, max_steps, (num_envs,), generator=gen, device=env.device)
+    resets = 0
     for _ in range(2):
         td["action"] = torch.rand(num_envs, ACTION_DIM, generator=gen, device=env.device) * 2 - 1
         _, td = env.step_and_maybe_reset(td)
@@ -100,7 +114,8 @@ def bench(
     t0 = time.perf_counter()
     for _ in range(steps):
         td["action"] = torch.rand(num_envs, ACTION_DIM, generator=gen, device=env.device) * 2 - 1
-        _, td = env.step_and_maybe_reset(td)
+        out, td = env.step_and_maybe_reset(td)
+        resets += out["next", "done"].sum()  # a device tensor: summed without a host sync
     _sync(env.device)
     wrapped = num_envs * steps / (time.perf_counter() - t0)
     name = torch.cuda.get_device_name(env.device) if env.device.type == "cuda" else "cpu"
@@ -121,6 +136,9 @@ def bench(
                 "cpu_shards": len(sim.solver.shards) or 1,
                 "reset_all_s": round(reset_s, 3),
                 "steps_timed": steps,
+                "presettle": presettle,
+                "staggered": staggered,
+                "resets_per_step": round(int(resets) / steps, 2),
             }
         )
     return rows
@@ -141,6 +159,10 @@ def main() -> int:
     parser.add_argument(
         "--paths", nargs="+", default=["sequential"], choices=list(SOLVER_PATHS), help="solver path combination(s)"
     )
+    parser.add_argument(
+        "--presettle", nargs="+", default=["off"], choices=["off", "on"], help="EnvConfig.presettle_episodes"
+    )
+    parser.add_argument("--staggered", action="store_true", help="spread the episodes as in a long run")
     parser.add_argument("--json", type=Path)
     args = parser.parse_args()
     if any(n < 1 for n in args.num_envs) or args.steps < 1:
@@ -148,20 +170,32 @@ def main() -> int:
     if args.cpu_threads < 0:
         parser.error(f"--cpu-threads must be >= 0 (0 = automatic), got {args.cpu_threads}")
     rows = []
+    variants = [(solver, presettle == "on") for solver in args.paths for presettle in args.presettle]
     for n in args.num_envs:
-        for solver in args.paths:
-            rows += bench(n, args.device, args.steps, args.seed, args.cpu_threads, args.cpu_graphs, solver)
+        for solver, presettle in variants:
+            rows += bench(
+                n,
+                args.device,
+                args.steps,
+                args.seed,
+                args.cpu_threads,
+                args.cpu_graphs,
+                solver,
+                presettle,
+                args.staggered,
+            )
             r, w = rows[-2], rows[-1]
             overhead = 1.0 - w["env_steps_per_s"] / r["env_steps_per_s"]
             print(
                 f"{r['device']:<22s}  E={n:6d}  raw {r['env_steps_per_s']:>11.1f}/s"
                 f"  torchrl {w['env_steps_per_s']:>11.1f}/s"
                 f"  wrapper overhead {100 * overhead:5.1f}%  {r['mem_bytes_per_env'] / 1024:8.1f} KiB/env"
-                f"  shards {r['cpu_shards']}  {solver}",
+                f"  shards {r['cpu_shards']}  {solver}  presettle {'on' if presettle else 'off'}"
+                f"  resets/step {w['resets_per_step']}",
                 flush=True,
             )
         if len(args.paths) > 1:
-            raw = {row["paths"]: row["env_steps_per_s"] for row in rows[-2 * len(args.paths) :: 2]}
+            raw = {row["paths"]: row["env_steps_per_s"] for row in rows[-2 * len(variants) :: 2]}
             base = raw[args.paths[0]]
             ratios = ", ".join(f"{k} {v / base:.2f}x" for k, v in raw.items())
             print(f"raw env steps/s relative to {args.paths[0]}: {ratios}")

@@ -5,8 +5,8 @@
 #   bash scripts/gpu_session.sh probe        # self-check + small bench + CUDA smoke training (~3 min)
 #   bash scripts/gpu_session.sh bench        # parity, simulator, wrapper, soak, CUDA smoke, SAC throughput (~6 min)
 #   bash scripts/gpu_session.sh profile      # parity, simulator to 32768 envs, kernel + wrapper profile, CUDA smoke (~6 min)
-#   bash scripts/gpu_session.sh core         # parity, simulator + wrapper to 16384 (sequential / CR / both parallel paths), profile,
-#                                            # TD-MPC2 vs torchrl, cases (one 10-min call)
+#   bash scripts/gpu_session.sh core         # parity, simulator + wrapper to 16384 (sequential / CR / both parallel paths),
+#                                            # wrapper with starts relaxed ahead, profile, TD-MPC2 vs torchrl (one 10-min call)
 #   bash scripts/gpu_session.sh mini         # parity (both paths), simulator to 16384, short profile (~4 min)
 #   bash scripts/gpu_session.sh bench_tdmpc2 # TD-MPC2 vs torchrl 0.15's port, eager (one 10-min call)
 #   bash scripts/gpu_session.sh bench_compile  # compiled TD-MPC2 acting and updates (one 10-min call)
@@ -79,13 +79,13 @@ case "$stage" in
     timeout 150 python3 scripts/bench_sim.py --device cuda:0 --num-envs 1 4096 16384 --steps 8 \
       --paths sequential cyclic_reduction parallel \
       --json "$OUT/bench_sim_cuda.json" 2>&1 | grep -v "^Module\|^Warp\|^   \|warn"
+    timeout 90 python3 scripts/bench_sim.py --device cuda:0 --num-envs 4096 16384 --steps 8 --staggered \
+      --presettle off on --json "$OUT/bench_sim_presettle_cuda.json" 2>&1 | grep -v "^Module\|^Warp\|^   \|warn"
     timeout 60 python3 scripts/profile_sim.py --device cuda:0 --num-envs 1 4096 --steps 3 --paths parallel \
       --json "$OUT/profile_sim_cuda.json" 2>&1 | grep -v "^Module\|^Warp\|^   [\"/]\|warn\|USDT"
     timeout 110 python3 scripts/bench_tdmpc2.py --device cuda --num-envs 1 16 256 1024 4096 --torchrl-max-envs 16 \
       --train-envs 256 --steps-per-collect 2 --train-batches 1 --repeats 3 \
       --json "$OUT/bench_tdmpc2_cuda.json" 2>&1 | tail -25
-    timeout 50 python3 scripts/gpu_check.py --device cuda:0 --json "$OUT/gpu_check.json" 2>&1 \
-      | grep -v "^Module\|^Warp\|^   \|warn" | tail -20
     ;;
   mini)  # for the last few minutes of a session's device time: the kernel measurements only
     timeout 75 python3 scripts/gpu_check.py --device cuda:0 --skip-cases \
