@@ -7,7 +7,7 @@
 #   bash scripts/gpu_session.sh profile      # parity, simulator to 32768 envs, kernel + wrapper profile, CUDA smoke (~6 min)
 #   bash scripts/gpu_session.sh core         # parity, simulator + wrapper to 16384 (sequential / CR / both parallel paths),
 #                                            # wrapper with starts relaxed ahead, profile, TD-MPC2 vs torchrl (one 10-min call)
-#   bash scripts/gpu_session.sh mini         # parity (both paths), simulator to 16384, short profile (~4 min)
+#   bash scripts/gpu_session.sh mini         # parity (both paths), simulator to 16384, short profile, presettle (~5 min)
 #   bash scripts/gpu_session.sh bench_tdmpc2 # TD-MPC2 vs torchrl 0.15's port, eager (one 10-min call)
 #   bash scripts/gpu_session.sh bench_compile  # compiled TD-MPC2 acting and updates (one 10-min call)
 #   bash scripts/gpu_session.sh bench_sac_compile  # compiled SAC updates (~7 min)
@@ -99,6 +99,8 @@ case "$stage" in
       --json "$OUT/bench_sim_cuda.json" 2>&1 | grep -v "^Module\|^Warp\|^   \|warn"
     timeout 40 python3 scripts/profile_sim.py --device cuda:0 --num-envs 4096 --steps 3 --paths parallel \
       --json "$OUT/profile_sim_cuda.json" 2>&1 | grep -v "^Module\|^Warp\|^   [\"/]\|warn\|USDT"
+    timeout 70 python3 scripts/bench_sim.py --device cuda:0 --num-envs 4096 --steps 8 --staggered \
+      --presettle off on --json "$OUT/bench_sim_presettle_cuda.json" 2>&1 | grep -v "^Module\|^Warp\|^   \|warn"
     ;;
   bench_tdmpc2)
     timeout 560 python3 scripts/bench_tdmpc2.py --device cuda --num-envs 1 16 256 1024 4096 --torchrl-max-envs 64 \
