@@ -189,7 +189,7 @@ class ThromboNavEnv(EnvBase):
         self.episode_count[:] = 0
         self._predrawn.clear()
         self._predraw_queue.clear()
-        if getattr(self, "relaxed_starts", None) is not None:
+        if self.relaxed_starts is not None:
             self.relaxed_starts.clear()
         return seed
 

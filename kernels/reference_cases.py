@@ -381,7 +381,7 @@ def damped_free_feed() -> CaseResult:
     deformation rates only) the sheath pushes with no force: worst base force within 1 mN.
 
     The clamp's nodes move with the feed inside each sub-step; were their motion not seen by the
-    damping, the first free segment would carry beta k v (~27 N here).
+    damping, the first free segment would carry about beta k v (22.9 N with the fix reverted).
     """
     wire = guidewire_035(length_mm=300.0, num_nodes=120)
     bench = Bench(_parked_catheter(), wire, _steve_damped())

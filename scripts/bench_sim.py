@@ -195,7 +195,12 @@ def main() -> int:
                 flush=True,
             )
         if len(args.paths) > 1:
-            raw = {row["paths"]: row["env_steps_per_s"] for row in rows[-2 * len(variants) :: 2]}
+            first = args.presettle[0] == "on"  # one presettle setting, so that each path appears once
+            raw = {
+                row["paths"]: row["env_steps_per_s"]
+                for row in rows[-2 * len(variants) :: 2]
+                if row["presettle"] == first
+            }
             base = raw[args.paths[0]]
             ratios = ", ".join(f"{k} {v / base:.2f}x" for k, v in raw.items())
             print(f"raw env steps/s relative to {args.paths[0]}: {ratios}")

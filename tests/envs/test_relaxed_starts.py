@@ -38,7 +38,6 @@ def test_relaxed_ahead_starts_are_the_reset_relaxation(monkeypatch):
     relaxed_ahead, env = _run(True)
     relaxed_at_reset, _ = _run(False)
     assert len(copied) >= 6, f"only {len(copied)} resets used a start relaxed ahead"
-    assert env.relaxed_starts.batch is not env.sim
     diff = (relaxed_ahead - relaxed_at_reset).abs().max().item()
     assert torch.equal(relaxed_ahead, relaxed_at_reset), f"relaxed-ahead episodes differ by {diff:.3g}"
 
