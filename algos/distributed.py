@@ -397,7 +397,7 @@ def stored_columns(buffer: TensorDictReplayBuffer) -> TensorDictBase | None:
     if written > rows:  # the ring has wrapped: the oldest row is the next one to be overwritten
         order = (torch.arange(rows) + written % rows) % rows
         data = data[order]
-    return data.transpose(0, 1).contiguous()
+    return data.transpose(0, 1).contiguous().to("cpu")  # checkpoints and object gathers go through the host
 
 
 def columns_buffer(columns: TensorDictBase, rows: int, sequence_length: int) -> TensorDictReplayBuffer:
@@ -420,7 +420,7 @@ def fill_shard(
     capacity = int(buffer.storage.max_size)
     if columns.shape[0] == world_size * num_envs:
         mine = columns[rank * num_envs : (rank + 1) * num_envs]
-        buffer.extend(mine[:, -(capacity // num_envs) :])
+        buffer.extend(mine[:, -(capacity // num_envs) :].to(buffer.storage.device))
         return
     columns = columns.clone()
     columns[SEGMENT_END_KEY][:, -1] = True

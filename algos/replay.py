@@ -54,6 +54,90 @@ class DatasetError(ValueError):
     """A trajectory dataset that is missing, damaged, or made by an incompatible configuration."""
 
 
+#: `replay.device` settings: "auto", "cpu", or a CUDA device ("cuda", "cuda:1").
+REPLAY_DEVICE_CHOICES = "'auto', 'cpu', 'cuda' or 'cuda:N'"
+#: "auto" keeps replay in GPU memory only while it takes at most this share of the GPU's free memory.
+AUTO_GPU_SHARE = 0.5
+
+
+def parse_replay_device(setting: str) -> str:
+    """Validate a `replay.device` setting; returns it normalised ("auto", "cpu", "cuda:N" or "cuda")."""
+    if setting == "auto":
+        return setting
+    try:
+        device = torch.device(setting)
+    except (RuntimeError, TypeError):
+        device = None
+    if device is None or device.type not in ("cpu", "cuda"):
+        raise ValueError(f"replay device {setting!r} is invalid; must be one of {REPLAY_DEVICE_CHOICES}")
+    return str(device)
+
+
+def choose_replay_device(
+    setting: str,
+    storage: str,
+    env_device: str | torch.device,
+    capacity: int,
+    bytes_per_transition: int,
+    free_gpu_bytes: int | None,
+) -> tuple[torch.device, str]:
+    """Where the replay storage lives, and why (a sentence for the run log).
+
+    GPU memory removes the host-side gather and the host-to-device copy of every sampled batch
+    (a [B, T] batch of the stEVE-size SAC carries 16 MB of stored LSTM state). "auto" picks the
+    environment's CUDA device when the storage is in memory (not memory-mapped) and the full
+    capacity fits in `AUTO_GPU_SHARE` of the free GPU memory (`free_gpu_bytes`, measured after
+    the simulator and the agent were built), else the host.
+    """
+    setting = parse_replay_device(setting)
+    need = capacity * bytes_per_transition
+    need_text = f"{capacity} transitions x {bytes_per_transition} B = {need / 2**30:.2f} GiB"
+    if setting == "cpu":
+        return torch.device("cpu"), f"replay in host memory ({need_text}; replay.device=cpu)"
+    if setting != "auto":
+        if storage != "memory":
+            raise ValueError(
+                f"replay device {setting!r} needs replay.storage 'memory' (got {storage!r}); "
+                "a memory-mapped replay lives on the host: use replay.device=auto or cpu"
+            )
+        if not torch.cuda.is_available():
+            raise ValueError(f"replay device {setting!r} asked for, but CUDA is not available; use 'auto' or 'cpu'")
+        return torch.device(setting), f"replay on {setting} ({need_text}; replay.device={setting})"
+    env_device = torch.device(env_device)
+    if env_device.type != "cuda":
+        return torch.device("cpu"), f"replay in host memory ({need_text}; auto: the environment is on the CPU)"
+    if storage != "memory":
+        return torch.device("cpu"), f"replay in host memory ({need_text}; auto: storage is {storage!r})"
+    if free_gpu_bytes is None or need > AUTO_GPU_SHARE * free_gpu_bytes:
+        free_text = "unknown" if free_gpu_bytes is None else f"{free_gpu_bytes / 2**30:.1f} GiB"
+        return torch.device("cpu"), (
+            f"replay in host memory ({need_text}; auto: more than {AUTO_GPU_SHARE:.0%} of the {free_text} free on "
+            f"{env_device})"
+        )
+    return env_device, (
+        f"replay on {env_device} ({need_text}; auto: within {AUTO_GPU_SHARE:.0%} of the "
+        f"{free_gpu_bytes / 2**30:.1f} GiB free)"
+    )
+
+
+def replay_bytes_per_transition(env, extra_keys: Sequence = ()) -> int:
+    """Bytes one stored transition of `env` takes (the replay keys + `extra_keys`, and the buffer's index)."""
+    fake = env.fake_tensordict()
+    if fake.ndim == 0:
+        fake = fake.unsqueeze(0)
+    fake = fake.reshape(-1)
+    stored = transitions_for_replay(fake, extra_keys)
+    return int(stored.bytes() // fake.shape[0]) + 8  # + the int64 "index" the buffer stores per item
+
+
+def free_gpu_bytes(device: str | torch.device) -> int | None:
+    """Free memory of a CUDA device in bytes (None on other devices)."""
+    device = torch.device(device)
+    if device.type != "cuda" or not torch.cuda.is_available():
+        return None
+    return int(torch.cuda.mem_get_info(device)[0])
+
+
 def make_replay_buffer(
     capacity: int,
     num_envs: int,
@@ -275,7 +359,7 @@ def add_trajectories(
         transitions = transitions.select(*stored_keys, *([SEGMENT_END_KEY] if SEGMENT_END_KEY in transitions else []))
     storage = buffer.storage
     if getattr(storage, "ndim", 1) == 1:
-        buffer.extend(transitions)
+        buffer.extend(transitions.to(storage.device))
         return int(transitions.shape[0])
     if len(buffer) > 0:
         num_columns = int(storage.shape[1])
@@ -288,5 +372,5 @@ def add_trajectories(
     if SEGMENT_END_KEY not in chunked.keys():
         chunked.set(SEGMENT_END_KEY, chunked["next", "done"].clone())
     chunked[SEGMENT_END_KEY][:, -1] = True
-    buffer.extend(chunked)
+    buffer.extend(chunked.to(buffer.storage.device))
     return int(steps * num_columns)

@@ -39,12 +39,17 @@ from algos.evaluation import RandomPolicy, flatten_metrics
 from algos.logging import RunLogger
 from algos.registry import make_agent
 from algos.replay import (
+    REPLAY_DEVICE_CHOICES,
     SEGMENT_END_KEY,
     TRANSITION_KEYS,
     add_trajectories,
+    choose_replay_device,
+    free_gpu_bytes,
     load_trajectory_dataset,
     make_replay_buffer,
     mark_column_ends,
+    parse_replay_device,
+    replay_bytes_per_transition,
     sample_sequences,
     transitions_for_replay,
 )
@@ -54,6 +59,14 @@ from envs.thrombonav_env import ACTION_DIM, NUM_TASKS, OBS_DIM, ThromboNavEnv
 
 
 # ------------------------------------------------------------------------------------------ settings
+def _is_replay_device(value) -> bool:
+    try:
+        parse_replay_device(value)
+    except ValueError:
+        return False
+    return True
+
+
 @dataclass(frozen=True)
 class TrainSettings:
     """The loop's knobs (Hydra: `training.*`, `replay.*`, and the algorithm's schedule keys)."""
@@ -71,6 +84,7 @@ class TrainSettings:
     log_every_steps: int = 10_000
     replay_capacity: int = 1_000_000
     replay_storage: str = "memory"
+    replay_device: str = "auto"  # auto | cpu | cuda[:N] (algos.replay.choose_replay_device)
     store_recurrent_state: bool = True
     time_limit_s: float | None = None  # stop (final evaluation + checkpoint) after this much wall time
     seed: int = 0
@@ -94,6 +108,7 @@ class TrainSettings:
             "log_every_steps": (int_at_least(1), "an int >= 1"),
             "replay_capacity": (lambda v: int_at_least(1)(v) and v <= 10**8, "an int in [1, 1e8]"),
             "replay_storage": (lambda v: v in ("memory", "memmap"), "'memory' or 'memmap'"),
+            "replay_device": (_is_replay_device, REPLAY_DEVICE_CHOICES),
             "store_recurrent_state": (lambda v: isinstance(v, bool), "true or false"),
             "seed": (int_at_least(0), "an int >= 0"),
             "time_limit_s": (lambda v: v is None or (isinstance(v, int | float) and v > 0), "null or a number > 0"),
@@ -123,7 +138,7 @@ def settings_from_config(cfg: dict[str, Any]) -> TrainSettings:
     training, replay, algo = dict(cfg.get("training", {})), dict(cfg.get("replay", {})), cfg["algo"]
     replay.pop("seed_from", None)
     names = {f.name for f in fields(TrainSettings)}
-    renamed = {f"replay_{k}" if k in ("capacity", "storage") else k: v for k, v in replay.items()}
+    renamed = {f"replay_{k}" if k in ("capacity", "storage", "device") else k: v for k, v in replay.items()}
     values = {**training, **renamed}
     unknown = sorted(set(values) - names)
     if unknown:
@@ -293,14 +308,25 @@ def train(cfg: dict[str, Any]) -> dict[str, Any]:
 
     # --- replay buffer
     replay_keys = tuple(agent.recurrent_keys) if settings.store_recurrent_state else ()
-    buffer = make_replay_buffer(  # this rank's shard and its part of each batch
-        dp.split("replay.capacity", settings.replay_capacity, exact=False),
+    capacity = dp.split("replay.capacity", settings.replay_capacity, exact=False)  # this rank's shard
+    replay_device, replay_note = choose_replay_device(
+        settings.replay_device,
+        settings.replay_storage,
+        env.device,
+        capacity,
+        replay_bytes_per_transition(env, replay_keys),
+        free_gpu_bytes(env.device),
+    )
+    if dp.is_main:
+        print(replay_note, file=sys.stderr)
+    buffer = make_replay_buffer(
+        capacity,
         num_envs,
         agent.sequence_length,
-        dp.split("algo.batch_size", settings.batch_size),
+        dp.split("algo.batch_size", settings.batch_size),  # this rank's part of each batch
         storage=settings.replay_storage,
         scratch_dir=run_dir / "replay_memmap",
-        device="cpu",
+        device=replay_device,
     )
     checkpoints = CheckpointManager(run_dir / "checkpoints")
     counters = Counters(next_eval_step=settings.eval_every_steps)
@@ -333,6 +359,7 @@ def train(cfg: dict[str, Any]) -> dict[str, Any]:
         else QuietLogger()
     )
     dp.wrap(agent)  # DDP all-reduces the update's gradients (nothing for one process)
+    logger.log({"run/replay_on_gpu": float(replay_device.type == "cuda")}, counters.env_steps)
     if seeded_transitions:
         logger.log({"run/seeded_transitions": seeded_transitions}, counters.env_steps)
     if resumed_from is not None:
@@ -368,7 +395,7 @@ def train(cfg: dict[str, Any]) -> dict[str, Any]:
             # (the flag set here applies to the next batch, which starts at the updated counter)
             new_steps = batch.numel() * dp.world_size  # every rank collects as many
             explore.heatup = counters.env_steps + new_steps < settings.heatup_steps
-            buffer.extend(transitions_for_replay(batch, replay_keys).to("cpu"))  # replay lives in host memory
+            buffer.extend(transitions_for_replay(batch, replay_keys).to(replay_device))
             counters.env_steps += new_steps
             ended = dp.finished_episodes(batch)  # over all ranks
             counters.episodes += int(ended["next", "done"].sum())
@@ -442,6 +469,7 @@ def train(cfg: dict[str, Any]) -> dict[str, Any]:
         "run_dir": str(run_dir),
         "resumed_from": resumed_from,
         "replay_transitions": len(buffer),
+        "replay_device": str(replay_device),
     }
 
 

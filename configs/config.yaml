@@ -32,6 +32,7 @@ training:
 replay:
   capacity: 1000000              # transitions; up to 1e7 (use storage=memmap for large buffers)
   storage: memory                # memory | memmap (LazyMemmapStorage under run_dir/replay_memmap)
+  device: auto                   # auto (the env's GPU when the whole capacity fits in half its free memory) | cpu | cuda[:N]
   store_recurrent_state: true    # keep the LSTM state per step (R2D2 stored state + burn-in)
   seed_from: []                  # trajectory datasets written by scripts/collect.py
 

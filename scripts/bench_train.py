@@ -1,12 +1,15 @@
 """Training throughput on this machine: exploration steps/s and updates/s of an algorithm.
 
     python scripts/bench_train.py --algo sac --num-envs 16 --steps 100 --updates 50 [--json out.json]
-        [--compile] [--compile-mode reduce-overhead] [--override algo.agent.lstm_hidden_size=64 ...]
+        [--compile] [--compile-mode reduce-overhead] [--replay-device cpu cuda] [--replay-fill 500000]
+        [--override algo.agent.lstm_hidden_size=64 ...]
 
 Collection runs the agent's exploring policy in the batched env (one patient, P01, to keep the
 wall field small); updates run on a buffer filled by that collection. With --compile the same
 agent is also built with `algo.agent.compile=true` (`algos/compiling.py`) and both variants are
-measured side by side at every E, in the same environment and on the same replay data. CUDA is
+measured side by side at every E, in the same environment and on the same replay data. With
+--replay-device cpu cuda each is also measured with the replay in host memory and in GPU memory
+(`replay.device`, `algos.replay.choose_replay_device`; default auto, as training). CUDA is
 synchronised before every clock read; the first collection batch and the first updates
 (allocation, compilation, CUDA-graph recording) are not timed. Results go to stdout as a table
 (and JSON); record them in BENCHMARKS.md. Nothing here is asserted by tests.
@@ -25,7 +28,14 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from torchrl.collectors import Collector  # noqa: E402
 
 from algos.registry import make_agent  # noqa: E402
-from algos.replay import make_replay_buffer, sample_sequences, transitions_for_replay  # noqa: E402
+from algos.replay import (  # noqa: E402
+    choose_replay_device,
+    free_gpu_bytes,
+    make_replay_buffer,
+    replay_bytes_per_transition,
+    sample_sequences,
+    transitions_for_replay,
+)
 from algos.training import compose_config, env_config_from_config, make_env  # noqa: E402
 from envs.io_utils import atomic_write_text  # noqa: E402
 from envs.thrombonav_env import ACTION_DIM, NUM_TASKS, OBS_DIM  # noqa: E402
@@ -38,12 +48,24 @@ def sync(device: torch.device) -> None:
         torch.cuda.synchronize(device)
 
 
-def measure(agent, env, args, batch_size: int, device: torch.device) -> dict:
-    """Collector steps/s with the exploring policy, then updates/s on what it collected."""
+def measure(agent, env, args, batch_size: int, device: torch.device, replay_setting: str) -> dict:
+    """Collector steps/s with the exploring policy, then updates/s on what it collected.
+
+    With `args.replay_fill` the buffer is filled to that many transitions by repeating the two
+    collected batches, so that sampling gathers from a buffer of a real run's size.
+    """
     num_envs = env.batch_size[0]
-    buffer = make_replay_buffer(
-        max(2 * num_envs * args.steps, num_envs * agent.sequence_length), num_envs, agent.sequence_length, batch_size
+    capacity = max(2 * num_envs * args.steps, num_envs * agent.sequence_length, args.replay_fill)
+    replay_device, note = choose_replay_device(
+        replay_setting,
+        "memory",
+        env.device,
+        capacity,
+        replay_bytes_per_transition(env, agent.recurrent_keys),
+        free_gpu_bytes(env.device),
     )
+    print(note)
+    buffer = make_replay_buffer(capacity, num_envs, agent.sequence_length, batch_size, device=replay_device)
     collector = Collector(env, agent.policy(explore=True), frames_per_batch=num_envs * args.steps, total_frames=-1)
     batches = iter(collector)
     warm = next(batches)  # first batch includes compilation and allocation
@@ -53,8 +75,11 @@ def measure(agent, env, args, batch_size: int, device: torch.device) -> dict:
     sync(device)
     collect_s = time.perf_counter() - start
     collector.shutdown(close_env=False)  # the env is used again
-    for data in (warm, batch):
-        buffer.extend(transitions_for_replay(data, agent.recurrent_keys).to("cpu"))
+    stored = [transitions_for_replay(data, agent.recurrent_keys).to(replay_device) for data in (warm, batch)]
+    for data in stored:
+        buffer.extend(data)
+    while len(buffer) + stored[0].numel() <= args.replay_fill:
+        buffer.extend(stored[len(buffer) // stored[0].numel() % 2])
     for _ in range(WARMUP_UPDATES):
         agent.update(sample_sequences(buffer, agent.sequence_length))
     sync(device)
@@ -63,7 +88,37 @@ def measure(agent, env, args, batch_size: int, device: torch.device) -> dict:
         agent.update(sample_sequences(buffer, agent.sequence_length))
     sync(device)
     update_s = time.perf_counter() - start
-    return {"env_steps_per_s": batch.numel() / collect_s, "updates_per_s": args.updates / update_s}
+    start = time.perf_counter()  # the sampling alone (replay gather, and the copy to the agent's device)
+    for _ in range(args.updates):
+        sample_sequences(buffer, agent.sequence_length).to(device)
+    sync(device)
+    sample_s = time.perf_counter() - start
+    return {
+        "env_steps_per_s": batch.numel() / collect_s,
+        "updates_per_s": args.updates / update_s,
+        "sample_ms": 1e3 * sample_s / args.updates,
+        "replay_device": replay_device.type,
+    }
+
+
+def _print_ratios(rows: list[dict], field: str, base: str, other: str | None) -> None:
+    """Side-by-side ratios (other / base) of rows that differ only in `field`."""
+    if other is None:
+        return
+
+    def key(r):
+        return tuple(v for k, v in r.items() if k not in (field, "env_steps_per_s", "updates_per_s", "sample_ms"))
+
+    bases = {key(r): r for r in rows if str(r[field]) == base}
+    for r in rows:
+        b = bases.get(key(r))
+        if str(r[field]) == other and b is not None:
+            print(
+                f"{field} {other} / {base} at E = {r['num_envs']} ({r['variant']}, replay {r['replay_device']}): "
+                f"env steps/s {r['env_steps_per_s'] / b['env_steps_per_s']:.2f}x, "
+                f"updates/s {r['updates_per_s'] / b['updates_per_s']:.2f}x, "
+                f"sampling time {r['sample_ms'] / b['sample_ms']:.2f}x"
+            )
 
 
 def main() -> None:
@@ -78,6 +133,12 @@ def main() -> None:
     parser.add_argument("--compile", action="store_true", help="also measure the compiled agent, side by side")
     parser.add_argument("--compile-mode", default="default", help="e.g. reduce-overhead (CUDA graphs)")
     parser.add_argument("--threads", type=int, default=None, help="torch CPU threads (1 on a shared CPU)")
+    parser.add_argument(
+        "--replay-device", nargs="+", default=["auto"], help="where replay lives (auto, cpu, cuda): one row each"
+    )
+    parser.add_argument(
+        "--replay-fill", type=int, default=0, help="fill the replay to this many transitions (a real run's size)"
+    )
     parser.add_argument("--override", nargs="*", default=[], help="Hydra overrides, e.g. algo.agent.horizon=10")
     parser.add_argument("--json", default=None)
     args = parser.parse_args()
@@ -102,33 +163,33 @@ def main() -> None:
             )
             if env is None:  # one environment for both variants (their recurrent-state primers are alike)
                 env = make_env(env_config_from_config(cfg), num_envs, args.device, 0, agent)
-            speed = measure(agent, env, args, batch_size, device)
-            rows.append(
-                {
-                    "algo": args.algo,
-                    "variant": variant,
-                    "num_envs": num_envs,
-                    **speed,
-                    "batch_size": batch_size,
-                    "sequence_length": agent.sequence_length,
-                    "device": args.device,
-                    "threads": torch.get_num_threads(),
-                }
-            )
+            for replay_setting in args.replay_device:
+                speed = measure(agent, env, args, batch_size, device, replay_setting)
+                rows.append(
+                    {
+                        "algo": args.algo,
+                        "variant": variant,
+                        "num_envs": num_envs,
+                        **speed,
+                        "batch_size": batch_size,
+                        "sequence_length": agent.sequence_length,
+                        "device": args.device,
+                        "threads": torch.get_num_threads(),
+                    }
+                )
         env.close()
-    print(f"{'algo':>6} {'variant':>9} {'envs':>5} {'env steps/s':>12} {'updates/s':>10} {'batch':>6} {'T':>4}")
+    print(
+        f"{'algo':>6} {'variant':>9} {'envs':>5} {'replay':>7} {'env steps/s':>12} {'updates/s':>10} "
+        f"{'sample ms':>10} {'batch':>6} {'T':>4}"
+    )
     for r in rows:
         print(
-            f"{r['algo']:>6} {r['variant']:>9} {r['num_envs']:>5} {r['env_steps_per_s']:>12.1f} "
-            f"{r['updates_per_s']:>10.2f} {r['batch_size']:>6} {r['sequence_length']:>4}"
+            f"{r['algo']:>6} {r['variant']:>9} {r['num_envs']:>5} {r['replay_device']:>7} "
+            f"{r['env_steps_per_s']:>12.1f} {r['updates_per_s']:>10.2f} {r['sample_ms']:>10.2f} {r['batch_size']:>6} "
+            f"{r['sequence_length']:>4}"
         )
-    if args.compile:
-        for eager, compiled in zip(rows[::2], rows[1::2], strict=True):
-            print(
-                f"compiled / eager at E = {eager['num_envs']}: env steps/s "
-                f"{compiled['env_steps_per_s'] / eager['env_steps_per_s']:.2f}x, "
-                f"updates/s {compiled['updates_per_s'] / eager['updates_per_s']:.2f}x"
-            )
+    _print_ratios(rows, "variant", "eager", "compiled")
+    _print_ratios(rows, "replay_device", "cpu", "cuda" if device.type == "cuda" else None)
     if args.json:
         atomic_write_text(args.json, json.dumps(rows, indent=2))
 

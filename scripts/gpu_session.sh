@@ -11,7 +11,7 @@
 #   bash scripts/gpu_session.sh bench_tdmpc2 # TD-MPC2 vs torchrl 0.15's port, eager (one 10-min call)
 #   bash scripts/gpu_session.sh bench_compile  # compiled TD-MPC2 acting and updates (one 10-min call)
 #   bash scripts/gpu_session.sh bench_sac_compile  # compiled SAC updates (~7 min)
-#   bash scripts/gpu_session.sh sac_a1       # single-task SAC on A1, all ten patients (one 10-min call)
+#   bash scripts/gpu_session.sh sac_a1       # SAC updates with replay on host / GPU, then single-task SAC on A1 (one 10-min call)
 #   bash scripts/gpu_session.sh gpu_short    # the paper's protocol, short profile (one 10-min call)
 #
 # Every stage writes JSON / CSV / logs under $OUT (the device tool brings that folder back).
@@ -117,9 +117,9 @@ case "$stage" in
       --compile --compile-mode reduce-overhead --json "$OUT/bench_train_sac_compile.json" 2>&1 | tail -5
     ;;
   sac_a1)
-    timeout 120 python3 scripts/gpu_check.py --device cuda:0 --skip-cases \
-      --cpu-reference .device-carry/parity/parity_cpu.npz --save-trajectory "$OUT/parity_cuda.npz" \
-      --json "$OUT/gpu_parity.json" 2>&1 | grep -v "^Module\|^Warp\|^   \|warn"
+    # the training's batch shape, with the replay in host memory and in GPU memory, side by side
+    timeout 90 python3 scripts/bench_train.py --algo sac --device cuda --num-envs 512 --steps 20 --updates 40 \
+      --batch-size 128 --replay-device cpu cuda --replay-fill 500000 --json "$OUT/bench_train_sac_replay.json" 2>&1 | tail -6
     python3 scripts/train.py algo=sac experiment=gpu_sac_a1 hydra.run.dir="$RUNS/sac_a1" "$@" 2>&1 | tail -40
     keep_run sac_a1
     # what is left of the call: where a simulator step's time goes (profile stage, smaller)

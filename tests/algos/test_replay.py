@@ -7,12 +7,15 @@ import torch
 from tensordict import TensorDict
 
 from algos.replay import (
+    AUTO_GPU_SHARE,
     SEGMENT_END_KEY,
     DatasetError,
     add_trajectories,
+    choose_replay_device,
     load_trajectory_dataset,
     make_replay_buffer,
     mark_column_ends,
+    replay_bytes_per_transition,
     sample_sequences,
     save_trajectory_dataset,
     transitions_for_replay,
@@ -167,3 +170,48 @@ def test_memmap_storage_holds_the_same_data(tmp_path):
     memory.extend(transitions_for_replay(collector_batch(0, 10)))
     assert torch.equal(buffer[:]["observation"], memory[:]["observation"]), "memmap and memory buffers differ"
     check_slices(sample_sequences(buffer, 4))
+
+
+class _FakeEnv:
+    """Stands in for a TorchRL env: `replay_bytes_per_transition` only reads `fake_tensordict()`."""
+
+    def fake_tensordict(self):
+        return collector_batch(0, 1)[:, 0]
+
+
+def test_bytes_per_transition_match_the_filled_storage():
+    estimate = replay_bytes_per_transition(_FakeEnv(), ("extra",))
+    buffer = make_replay_buffer(60, E, 4, 16)
+    buffer.extend(transitions_for_replay(collector_batch(0, 10), ("extra",)))
+    stored = buffer.storage._storage  # private: TorchRL has no public size of a storage
+    actual = stored.bytes() / stored.numel()
+    assert estimate == pytest.approx(actual, rel=0.02), f"estimated {estimate} B per transition, stored {actual:.0f}"
+
+
+def test_replay_device_auto_uses_the_gpu_only_when_the_replay_fits():
+    gib = 2**30
+    per = 4096  # bytes per transition
+    fits = int(AUTO_GPU_SHARE * 10 * gib) // per  # capacity that just fits 10 GiB free
+    cases = [
+        # (setting, storage, env device, capacity, free bytes) -> device
+        (("auto", "memory", "cuda:0", fits, 10 * gib), "cuda:0"),
+        (("auto", "memory", "cuda:0", fits + 1, 10 * gib), "cpu"),
+        (("auto", "memory", "cuda:0", 10, None), "cpu"),  # free memory unknown
+        (("auto", "memmap", "cuda:0", 10, 10 * gib), "cpu"),
+        (("auto", "memory", "cpu", 10, None), "cpu"),
+        (("cpu", "memory", "cuda:0", 10, 10 * gib), "cpu"),
+    ]
+    for (setting, storage, env_device, capacity, free), expected in cases:
+        device, note = choose_replay_device(setting, storage, env_device, capacity, per, free)
+        assert str(device) == expected, f"{setting}/{storage}/{env_device}/{capacity}: got {device} ({note})"
+        assert f"{capacity} transitions" in note
+
+
+def test_bad_replay_devices_are_named():
+    with pytest.raises(ValueError, match="replay device 'tpu' is invalid; must be one of 'auto', 'cpu'"):
+        choose_replay_device("tpu", "memory", "cpu", 10, 100, None)
+    with pytest.raises(ValueError, match="needs replay.storage 'memory' \\(got 'memmap'\\)"):
+        choose_replay_device("cuda", "memmap", "cuda", 10, 100, None)
+    if not torch.cuda.is_available():
+        with pytest.raises(ValueError, match="'cuda:0' asked for, but CUDA is not available"):
+            choose_replay_device("cuda:0", "memory", "cpu", 10, 100, None)

@@ -140,6 +140,7 @@ def test_kill_minus_9_then_resume_keeps_counters_replay_and_optimiser(tmp_path):
         ("task=A9", "task = 'A9' is invalid; must be 'all' or one of A1"),
         ("training.total_steps=0", "total_steps = 0 is invalid; must be an int >= 1"),
         ("replay.storage=disk", "replay_storage = 'disk' is invalid"),
+        ("replay.device=gpu", "replay_device = 'gpu' is invalid; must be 'auto', 'cpu', 'cuda' or 'cuda:N'"),
         ("algo.updates_per_step=-1", "updates_per_step = -1 is invalid"),
         ("training.steps_per_collect=1", "steps_per_collect = 1 is invalid; must be an int >= 2"),
         ("+training.eval_evry=5", "unknown training/replay option(s) ['eval_evry']"),
