@@ -48,7 +48,14 @@ from torchrl.collectors import Collector  # noqa: E402
 from torchrl.envs import Compose, InitTracker, TransformedEnv  # noqa: E402
 
 from algos.evaluation import RandomPolicy  # noqa: E402
-from algos.replay import make_replay_buffer, sample_sequences, transitions_for_replay  # noqa: E402
+from algos.replay import (  # noqa: E402
+    choose_replay_device,
+    free_gpu_bytes,
+    make_replay_buffer,
+    replay_bytes_per_transition,
+    sample_sequences,
+    transitions_for_replay,
+)
 from algos.tdmpc2.agent import TdMpc2Agent  # noqa: E402
 from algos.tdmpc2.config import TdMpc2Config  # noqa: E402
 from envs.config import EnvConfig  # noqa: E402
@@ -279,14 +286,23 @@ def make_env(num_envs: int, device: torch.device, primers) -> TransformedEnv:
 
 
 def training(framework, env: TransformedEnv, args, device: torch.device) -> dict:
-    """Exploration steps/s of collect -> store -> `utd` updates per step, timed over --train-batches."""
+    """Exploration steps/s of collect -> store -> `utd` updates per step, timed over --train-batches.
+
+    Both frameworks get the same replay: `--replay-device` (auto: in GPU memory where it fits, as
+    training does)."""
     num_envs = env.batch_size[0]
     heatup = framework.sequence_length + 1
     per_batch = num_envs * args.steps_per_collect
     capacity = num_envs * (heatup + args.steps_per_collect * (args.train_batches + 1) + 1)
-    buffer = make_replay_buffer(capacity, num_envs, framework.sequence_length, framework.batch_size)
+    per_transition = replay_bytes_per_transition(env, framework.replay_keys)
+    replay_device, _ = choose_replay_device(
+        args.replay_device, "memory", env.device, capacity, per_transition, free_gpu_bytes(env.device)
+    )
+    buffer = make_replay_buffer(
+        capacity, num_envs, framework.sequence_length, framework.batch_size, device=replay_device
+    )
     heatup_collector = Collector(env, RandomPolicy(ACTION_DIM), frames_per_batch=num_envs * heatup, total_frames=-1)
-    buffer.extend(transitions_for_replay(next(iter(heatup_collector)), framework.replay_keys).to("cpu"))
+    buffer.extend(transitions_for_replay(next(iter(heatup_collector)), framework.replay_keys).to(replay_device))
     heatup_collector.shutdown(close_env=False)  # the env is used again
     collector = Collector(env, framework.policy, frames_per_batch=per_batch, total_frames=-1)
     batches = iter(collector)
@@ -296,7 +312,7 @@ def training(framework, env: TransformedEnv, args, device: torch.device) -> dict
     def one_batch() -> None:
         sync(device)
         start = time.perf_counter()
-        buffer.extend(transitions_for_replay(next(batches), framework.replay_keys).to("cpu"))
+        buffer.extend(transitions_for_replay(next(batches), framework.replay_keys).to(replay_device))
         sync(device)
         middle = time.perf_counter()
         for _ in range(updates_per_batch):
@@ -315,6 +331,7 @@ def training(framework, env: TransformedEnv, args, device: torch.device) -> dict
     total = seconds["collect"] + seconds["update"]
     steps = args.train_batches * per_batch
     return {
+        "replay_device": replay_device.type,
         "env_steps_per_s": steps / total,
         "collect_s_per_batch": seconds["collect"] / args.train_batches,
         "update_s_per_batch": seconds["update"] / args.train_batches,
@@ -355,6 +372,7 @@ def main() -> None:
         help="TdMpc2Config overrides for ours, e.g. burn_in=0 task_dim=0 episodic=false (torchrl's feature set)",
     )
     parser.add_argument("--measure", nargs="+", default=list(MEASURES), choices=MEASURES, help="what to measure")
+    parser.add_argument("--replay-device", default="auto", help="replay of the training measure: auto, cpu, cuda")
     parser.add_argument("--tf32", action="store_true", help="TF32 matmuls on CUDA (float32 matmul precision 'high')")
     parser.add_argument("--json", default=None)
     args = parser.parse_args()
