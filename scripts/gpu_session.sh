@@ -118,12 +118,12 @@ case "$stage" in
     ;;
   sac_a1)
     # the training's batch shape, with the replay in host memory and in GPU memory, side by side
-    timeout 90 python3 scripts/bench_train.py --algo sac --device cuda --num-envs 512 --steps 20 --updates 40 \
+    timeout 70 python3 scripts/bench_train.py --algo sac --device cuda --num-envs 512 --steps 20 --updates 30 \
       --batch-size 128 --replay-device cpu cuda --replay-fill 500000 --json "$OUT/bench_train_sac_replay.json" 2>&1 | tail -6
     python3 scripts/train.py algo=sac experiment=gpu_sac_a1 hydra.run.dir="$RUNS/sac_a1" "$@" 2>&1 | tail -40
     keep_run sac_a1
     # what is left of the call: where a simulator step's time goes (profile stage, smaller)
-    timeout 90 python3 scripts/profile_sim.py --device cuda:0 --num-envs 1 4096 --steps 3 \
+    timeout 45 python3 scripts/profile_sim.py --device cuda:0 --num-envs 4096 --steps 3 \
       --json "$OUT/profile_sim_cuda.json" 2>&1 | grep -v "^Module\|^Warp\|^   [\"/]\|warn\|USDT"
     ;;
   gpu_short)
