@@ -11,6 +11,7 @@
 #   bash scripts/gpu_session.sh bench_tdmpc2 # TD-MPC2 vs torchrl 0.15's port, eager (one 10-min call)
 #   bash scripts/gpu_session.sh bench_compile  # compiled TD-MPC2 acting and updates (one 10-min call)
 #   bash scripts/gpu_session.sh bench_sac_compile  # compiled SAC updates (~7 min)
+#   bash scripts/gpu_session.sh sac_speed    # SAC updates: replay on host vs GPU, eager vs compiled (~6 min)
 #   bash scripts/gpu_session.sh sac_a1       # SAC updates with replay on host / GPU, then single-task SAC on A1 (one 10-min call)
 #   bash scripts/gpu_session.sh gpu_short    # the paper's protocol, short profile (one 10-min call)
 #
@@ -25,9 +26,14 @@ keep_run() {  # copy a run's small artefacts (the device tool brings back a limi
   mkdir -p "$OUT/$1" && cp "$RUNS/$1"/metrics.csv "$RUNS/$1"/train.log "$OUT/$1"/ 2>/dev/null
   tar czf "$OUT/$1/checkpoints.tgz" -C "$RUNS/$1" checkpoints/best.pt 2>/dev/null || true
 }
+sac_replay_bench() {  # the SAC training's batch shape, replay in host memory and in GPU memory, side by side
+  timeout 70 python3 scripts/bench_train.py --algo sac --device cuda --num-envs 512 --steps 20 --updates 30 \
+    --batch-size 128 --replay-device cpu cuda --replay-fill 500000 --json "$OUT/bench_train_sac_replay.json" 2>&1 \
+    | tail -6
+}
 trap 'tar czf "$OUT/warp_cuda_cache.tgz" .warp_cuda_cache 2>/dev/null' EXIT
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | tee "$OUT/gpu.txt"
-stage=${1:?stage: probe | bench | profile | core | mini | bench_tdmpc2 | bench_compile | bench_sac_compile | sac_a1 | gpu_short}
+stage=${1:?stage: probe | bench | profile | core | mini | bench_tdmpc2 | bench_compile | bench_sac_compile | sac_speed | sac_a1 | gpu_short}
 shift
 case "$stage" in
   probe)
@@ -116,10 +122,14 @@ case "$stage" in
     timeout 400 python3 scripts/bench_train.py --algo sac --device cuda --num-envs 1024 --steps 20 --updates 100 \
       --compile --compile-mode reduce-overhead --json "$OUT/bench_train_sac_compile.json" 2>&1 | tail -5
     ;;
+  sac_speed)  # SAC update speed: replay on host vs GPU, then eager vs compiled (~6 min)
+    sac_replay_bench
+    timeout 300 python3 scripts/bench_train.py --algo sac --device cuda --num-envs 512 --steps 20 --updates 60 \
+      --batch-size 128 --compile --compile-mode reduce-overhead --replay-device cuda --replay-fill 200000 \
+      --json "$OUT/bench_train_sac_compile.json" 2>&1 | tail -5
+    ;;
   sac_a1)
-    # the training's batch shape, with the replay in host memory and in GPU memory, side by side
-    timeout 70 python3 scripts/bench_train.py --algo sac --device cuda --num-envs 512 --steps 20 --updates 30 \
-      --batch-size 128 --replay-device cpu cuda --replay-fill 500000 --json "$OUT/bench_train_sac_replay.json" 2>&1 | tail -6
+    sac_replay_bench
     python3 scripts/train.py algo=sac experiment=gpu_sac_a1 hydra.run.dir="$RUNS/sac_a1" "$@" 2>&1 | tail -40
     keep_run sac_a1
     # what is left of the call: where a simulator step's time goes (profile stage, smaller)
@@ -136,7 +146,7 @@ case "$stage" in
       | head -40 | tar czf "$OUT/gpu_short_stages.tgz" -T -) 2>/dev/null
     ;;
   *)
-    echo "unknown stage '$stage'; valid: probe, bench, profile, core, mini, bench_tdmpc2, bench_compile, bench_sac_compile, sac_a1, gpu_short" >&2
+    echo "unknown stage '$stage'; valid: probe, bench, profile, core, mini, bench_tdmpc2, bench_compile, bench_sac_compile, sac_speed, sac_a1, gpu_short" >&2
     exit 2
     ;;
 esac
