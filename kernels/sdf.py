@@ -212,12 +212,8 @@ def _candidate_list(field: SdfField, patient: int, aspect: float, q: wp.vec3) ->
 
 
 @wp.func
-def _segment_distance_normal(field: SdfField, segment: int, scale: wp.vec3, p: wp.vec3) -> wp.vec4:
-    """Signed distance (w) of one scaled segment at p and its outward unit normal (xyz).
-
-    On the segment's axis, where the gradient is undefined, any unit normal to the axis is used.
-    """
-    ball = _scaled_segment_ball(field, segment, scale, p)
+def _ball_distance_normal(field: SdfField, segment: int, scale: wp.vec3, ball: wp.vec4) -> wp.vec4:
+    """`_segment_distance_normal` from the segment's nearest ball at p, already computed."""
     delta = wp.vec3(ball[0], ball[1], ball[2])
     length = wp.length(delta)
     normal = wp.vec3(0.0, 0.0, 0.0)
@@ -232,6 +228,15 @@ def _segment_distance_normal(field: SdfField, segment: int, scale: wp.vec3, p: w
             side = wp.cross(axis, wp.vec3(0.0, 1.0, 0.0))
         normal = wp.normalize(side)
     return wp.vec4(normal[0], normal[1], normal[2], length - ball[3])
+
+
+@wp.func
+def _segment_distance_normal(field: SdfField, segment: int, scale: wp.vec3, p: wp.vec3) -> wp.vec4:
+    """Signed distance (w) of one scaled segment at p and its outward unit normal (xyz).
+
+    On the segment's axis, where the gradient is undefined, any unit normal to the axis is used.
+    """
+    return _ball_distance_normal(field, segment, scale, _scaled_segment_ball(field, segment, scale, p))
 
 
 @wp.func
@@ -351,6 +356,7 @@ def sdf_eval(field: SdfField, patient: int, scale_w: float, scale_h: float, p: w
 
     best = wp.float32(_FAR)
     best_segment = wp.int32(-1)
+    best_ball = wp.vec4(0.0, 0.0, 0.0, 0.0)
     slot_min = _slot_floats(_FAR)
     slot_segment = _slot_ints(0)
     for i in range(field.list_start[list_index], field.list_start[list_index + 1]):
@@ -362,6 +368,7 @@ def sdf_eval(field: SdfField, patient: int, scale_w: float, scale_h: float, p: w
         if distance < best:
             best = distance
             best_segment = segment
+            best_ball = ball
         if slot > 0 and distance < slot_min[slot]:
             slot_min[slot] = distance
             slot_segment[slot] = segment
@@ -400,7 +407,7 @@ def sdf_eval(field: SdfField, patient: int, scale_w: float, scale_h: float, p: w
 
     normal = blend_normal
     if blended == 0:
-        en = _segment_distance_normal(field, best_segment, scale, p)
+        en = _ball_distance_normal(field, best_segment, scale, best_ball)
         normal = wp.vec3(en[0], en[1], en[2])
     return wp.vec4(normal[0], normal[1], normal[2], wp.min(best, field.band_mm))
 
