@@ -138,6 +138,14 @@ def free_gpu_bytes(device: str | torch.device) -> int | None:
     return int(torch.cuda.mem_get_info(device)[0])
 
 
+def replay_device_for(
+    setting: str, storage: str, env, capacity: int, extra_keys: Sequence = ()
+) -> tuple[torch.device, str]:
+    """`choose_replay_device` for a replay of `capacity` transitions of `env` (+ `extra_keys`), now."""
+    per_transition = replay_bytes_per_transition(env, extra_keys)
+    return choose_replay_device(setting, storage, env.device, capacity, per_transition, free_gpu_bytes(env.device))
+
+
 def make_replay_buffer(
     capacity: int,
     num_envs: int,

@@ -43,13 +43,11 @@ from algos.replay import (
     SEGMENT_END_KEY,
     TRANSITION_KEYS,
     add_trajectories,
-    choose_replay_device,
-    free_gpu_bytes,
     load_trajectory_dataset,
     make_replay_buffer,
     mark_column_ends,
     parse_replay_device,
-    replay_bytes_per_transition,
+    replay_device_for,
     sample_sequences,
     transitions_for_replay,
 )
@@ -309,13 +307,8 @@ def train(cfg: dict[str, Any]) -> dict[str, Any]:
     # --- replay buffer
     replay_keys = tuple(agent.recurrent_keys) if settings.store_recurrent_state else ()
     capacity = dp.split("replay.capacity", settings.replay_capacity, exact=False)  # this rank's shard
-    replay_device, replay_note = choose_replay_device(
-        settings.replay_device,
-        settings.replay_storage,
-        env.device,
-        capacity,
-        replay_bytes_per_transition(env, replay_keys),
-        free_gpu_bytes(env.device),
+    replay_device, replay_note = replay_device_for(
+        settings.replay_device, settings.replay_storage, env, capacity, replay_keys
     )
     if dp.is_main:
         print(replay_note, file=sys.stderr)

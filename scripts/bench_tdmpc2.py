@@ -48,14 +48,7 @@ from torchrl.collectors import Collector  # noqa: E402
 from torchrl.envs import Compose, InitTracker, TransformedEnv  # noqa: E402
 
 from algos.evaluation import RandomPolicy  # noqa: E402
-from algos.replay import (  # noqa: E402
-    choose_replay_device,
-    free_gpu_bytes,
-    make_replay_buffer,
-    replay_bytes_per_transition,
-    sample_sequences,
-    transitions_for_replay,
-)
+from algos.replay import make_replay_buffer, replay_device_for, sample_sequences, transitions_for_replay  # noqa: E402
 from algos.tdmpc2.agent import TdMpc2Agent  # noqa: E402
 from algos.tdmpc2.config import TdMpc2Config  # noqa: E402
 from envs.config import EnvConfig  # noqa: E402
@@ -294,10 +287,7 @@ def training(framework, env: TransformedEnv, args, device: torch.device) -> dict
     heatup = framework.sequence_length + 1
     per_batch = num_envs * args.steps_per_collect
     capacity = num_envs * (heatup + args.steps_per_collect * (args.train_batches + 1) + 1)
-    per_transition = replay_bytes_per_transition(env, framework.replay_keys)
-    replay_device, _ = choose_replay_device(
-        args.replay_device, "memory", env.device, capacity, per_transition, free_gpu_bytes(env.device)
-    )
+    replay_device, _ = replay_device_for(args.replay_device, "memory", env, capacity, framework.replay_keys)
     buffer = make_replay_buffer(
         capacity, num_envs, framework.sequence_length, framework.batch_size, device=replay_device
     )

@@ -28,14 +28,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from torchrl.collectors import Collector  # noqa: E402
 
 from algos.registry import make_agent  # noqa: E402
-from algos.replay import (  # noqa: E402
-    choose_replay_device,
-    free_gpu_bytes,
-    make_replay_buffer,
-    replay_bytes_per_transition,
-    sample_sequences,
-    transitions_for_replay,
-)
+from algos.replay import make_replay_buffer, replay_device_for, sample_sequences, transitions_for_replay  # noqa: E402
 from algos.training import compose_config, env_config_from_config, make_env  # noqa: E402
 from envs.io_utils import atomic_write_text  # noqa: E402
 from envs.thrombonav_env import ACTION_DIM, NUM_TASKS, OBS_DIM  # noqa: E402
@@ -56,14 +49,7 @@ def measure(agent, env, args, batch_size: int, device: torch.device, replay_sett
     """
     num_envs = env.batch_size[0]
     capacity = max(2 * num_envs * args.steps, num_envs * agent.sequence_length, args.replay_fill)
-    replay_device, note = choose_replay_device(
-        replay_setting,
-        "memory",
-        env.device,
-        capacity,
-        replay_bytes_per_transition(env, agent.recurrent_keys),
-        free_gpu_bytes(env.device),
-    )
+    replay_device, note = replay_device_for(replay_setting, "memory", env, capacity, agent.recurrent_keys)
     print(note)
     buffer = make_replay_buffer(capacity, num_envs, agent.sequence_length, batch_size, device=replay_device)
     collector = Collector(env, agent.policy(explore=True), frames_per_batch=num_envs * args.steps, total_frames=-1)

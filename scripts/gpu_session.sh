@@ -10,7 +10,6 @@
 #   bash scripts/gpu_session.sh mini         # parity (both paths), simulator to 16384, short profile, presettle (~5 min)
 #   bash scripts/gpu_session.sh bench_tdmpc2 # TD-MPC2 vs torchrl 0.15's port, eager (one 10-min call)
 #   bash scripts/gpu_session.sh bench_compile  # compiled TD-MPC2 acting and updates (one 10-min call)
-#   bash scripts/gpu_session.sh bench_sac_compile  # compiled SAC updates (~7 min)
 #   bash scripts/gpu_session.sh sac_speed    # SAC updates: replay on host vs GPU, eager vs compiled (~6 min)
 #   bash scripts/gpu_session.sh sac_a1       # SAC updates with replay on host / GPU, then single-task SAC on A1 (one 10-min call)
 #   bash scripts/gpu_session.sh gpu_short    # the paper's protocol, short profile (one 10-min call)
@@ -33,7 +32,7 @@ sac_replay_bench() {  # the SAC training's batch shape, replay in host memory an
 }
 trap 'tar czf "$OUT/warp_cuda_cache.tgz" .warp_cuda_cache 2>/dev/null' EXIT
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | tee "$OUT/gpu.txt"
-stage=${1:?stage: probe | bench | profile | core | mini | bench_tdmpc2 | bench_compile | bench_sac_compile | sac_speed | sac_a1 | gpu_short}
+stage=${1:?stage: probe | bench | profile | core | mini | bench_tdmpc2 | bench_compile | sac_speed | sac_a1 | gpu_short}
 shift
 case "$stage" in
   probe)
@@ -118,10 +117,6 @@ case "$stage" in
       --num-envs 1 16 256 1024 4096 --train-envs 256 --steps-per-collect 2 --train-batches 2 --repeats 5 \
       --json "$OUT/bench_tdmpc2_cuda_compile.json" 2>&1 | tail -15
     ;;
-  bench_sac_compile)
-    timeout 400 python3 scripts/bench_train.py --algo sac --device cuda --num-envs 1024 --steps 20 --updates 100 \
-      --compile --compile-mode reduce-overhead --json "$OUT/bench_train_sac_compile.json" 2>&1 | tail -5
-    ;;
   sac_speed)  # SAC update speed: replay on host vs GPU, then eager vs compiled (~6 min)
     sac_replay_bench
     timeout 300 python3 scripts/bench_train.py --algo sac --device cuda --num-envs 512 --steps 20 --updates 60 \
@@ -146,7 +141,7 @@ case "$stage" in
       | head -40 | tar czf "$OUT/gpu_short_stages.tgz" -T -) 2>/dev/null
     ;;
   *)
-    echo "unknown stage '$stage'; valid: probe, bench, profile, core, mini, bench_tdmpc2, bench_compile, bench_sac_compile, sac_speed, sac_a1, gpu_short" >&2
+    echo "unknown stage '$stage'; valid: probe, bench, profile, core, mini, bench_tdmpc2, bench_compile, sac_speed, sac_a1, gpu_short" >&2
     exit 2
     ;;
 esac
