@@ -37,17 +37,16 @@ Setup choices, and why:
   step (0.45 dl sqrt(rho/E); the scheme was measured unstable at 0.6) are chosen for speed; neither
   changes a static equilibrium. A run stops when the tip moves less than `SETTLE_TOL` L over 1/omega_1.
 
-Known discrepancy (measured when this module was written; see `jtip_out_of_plane_load`): for a load
-normal to the J-tip plane our solver's tip is off by ~3.6% of L from both PyElastica and Kirchhoff
-(PyElastica and Kirchhoff agree to 2e-4 L), with the error independent of node spacing and sub-steps
-and of the same relative size at 1% of the load, i.e. a linear-order stiffness error. The twist moment
-at our clamp exceeds the applied torque about the shaft (tip force x hook offset) by 14% at small
-loads and 26% at this one, so our equilibrium violates moment balance. Diagnosis: the rest turning
-vectors of the curved tip are held fixed in the position solve, so their dependence on positions
-(through the incoming tangent and the Bishop frame transported from the clamp) never enters the
-bending forces; in a straight shaft nothing else couples twist into the centreline. That dropped
-gradient is the holonomy term of Bergou et al. 2008 (section 7). In-plane loads are unaffected (the
-dropped term vanishes for planar deformation of a planar curve), as the in-plane case confirms.
+The out-of-plane case found a real error, since fixed. For a load normal to the J-tip plane our
+tip was 3.6% of L from both PyElastica and Kirchhoff (which agree to 2e-4 L), independent of node
+spacing and sub-steps and of the same relative size at 1% of the load: a linear-order stiffness
+error. The twist moment at our clamp exceeded the applied torque about the shaft by 14% at small
+loads, so the equilibrium violated moment balance. The rest turning vectors of the curved tip were
+held fixed in the position solve, so their dependence on positions (through the incoming tangent
+and the Bishop frame transported from the clamp: the holonomy term of Bergou et al. 2008, section 7)
+never reached the bending forces. `kernels.rod_kernels.holonomy_forces` now adds those forces; the
+case is within 0.005% of L (in-plane loads were never affected: the term vanishes for planar
+deformation of a planar curve).
 """
 
 from __future__ import annotations
@@ -67,9 +66,7 @@ REFEREE_TOLERANCE = 0.005  # |tip_pyelastica - tip_kirchhoff| / L: PyElastica mu
 CONVERGENCE_TOLERANCE = 0.002  # PyElastica tip change between n and 2n elements, / L
 SETTLE_TOL = 3e-5  # tip movement over 1/omega_1 that counts as static, / L
 SHEATH_MARGIN_MM = 5.0  # device length kept outside the patient in our solver (clamp + sheath nodes)
-PYELASTICA_HINT = (
-    "install it with `pip install 'pyelastica>=1.0'` (it is in the `dev` extra of pyproject.toml)"
-)
+PYELASTICA_HINT = "install it with `pip install 'pyelastica>=1.0'` (it is in the `dev` extra of pyproject.toml)"
 
 
 @dataclass(frozen=True)
@@ -162,9 +159,7 @@ def solve_ours(problem: TipLoadProblem, max_steps: int = 400) -> OurSolution:
     origin = bench.scene.insertion_point.numpy()[0]
     axis = bench.scene.insertion_direction.numpy()[0]
     rest_tip = bench.nodes(WIRE)[-1].copy()
-    frame = LoadFrame(
-        origin, axis, _hook_direction(rest_tip - origin, axis, bench.scene.reference_normal.numpy()[0])
-    )
+    frame = LoadFrame(origin, axis, _hook_direction(rest_tip - origin, axis, bench.scene.reference_normal.numpy()[0]))
     bench.load_tip(WIRE, frame.force(problem, wire.bending_stiffness, free_length))
     steps = bench.settle(max_steps=max_steps)
     settled = rest_steps < max_steps and steps < max_steps
@@ -185,9 +180,7 @@ def require_pyelastica():
     try:
         import elastica
     except ImportError as exc:
-        raise ImportError(
-            f"the rod cross-check needs PyElastica, which is not installed; {PYELASTICA_HINT}"
-        ) from exc
+        raise ImportError(f"the rod cross-check needs PyElastica, which is not installed; {PYELASTICA_HINT}") from exc
     if not hasattr(elastica, "AnalyticalLinearDamper") or not hasattr(elastica, "PositionVerlet"):
         raise ImportError(f"PyElastica {getattr(elastica, '__version__', '?')} is too old; {PYELASTICA_HINT}")
     return elastica
@@ -276,9 +269,7 @@ def solve_pyelastica(
     force = frame.force(problem, wire.bending_stiffness, length)
     sim.add_forcing_to(rod).using(ea.EndpointForces, np.zeros(3), force, ramp_up_time=1.0 / omega)
     dt = time_step_factor * dl * math.sqrt(wire.density_kg_per_mm3 / wire.youngs_modulus_kpa)
-    sim.dampen(rod).using(
-        ea.AnalyticalLinearDamper, uniform_damping_constant=damping_per_omega * omega, time_step=dt
-    )
+    sim.dampen(rod).using(ea.AnalyticalLinearDamper, uniform_damping_constant=damping_per_omega * omega, time_step=dt)
     sim.finalize()
     stepper = ea.PositionVerlet()
     chunk = max(1, int(round(1.0 / (omega * dt))))
@@ -327,9 +318,7 @@ def solve_kirchhoff(problem: TipLoadProblem, frame: LoadFrame, free_length_mm: f
         if wire.tip_angle_deg > 0 and s > arc_start:
             kappa[1] += 1.0 / wire.tip_radius_mm
         skew = np.array([[0.0, -kappa[2], kappa[1]], [kappa[2], 0.0, -kappa[0]], [-kappa[1], kappa[0], 0.0]])
-        return np.concatenate(
-            [directors[:, 2], (directors @ skew).ravel(), -np.cross(directors[:, 2], force)]
-        )
+        return np.concatenate([directors[:, 2], (directors @ skew).ravel(), -np.cross(directors[:, 2], force)])
 
     def shoot(moment0):
         y = np.concatenate([frame.origin, directors0.ravel(), moment0])
@@ -349,15 +338,11 @@ def solve_kirchhoff(problem: TipLoadProblem, frame: LoadFrame, free_length_mm: f
 # ------------------------------------------------------------------------------------------ cases
 CROSSCHECK_PROBLEMS: dict[str, TipLoadProblem] = {
     # Straight wire, load at 135 deg from the axis (half compressive): tip swings ~60% of L sideways.
-    "straight_oblique_load": TipLoadProblem(
-        "straight_oblique_load", 50.0, False, 2.0, (-1.0, 0.0, 1.0), 1.0, 50
-    ),
+    "straight_oblique_load": TipLoadProblem("straight_oblique_load", 50.0, False, 2.0, (-1.0, 0.0, 1.0), 1.0, 50),
     # J-tip opened by a load against the hook direction, in its plane (bending only).
     "jtip_in_plane_load": TipLoadProblem("jtip_in_plane_load", 40.0, True, 1.0, (0.0, -1.0, 0.0), 0.5, 80),
     # J-tip pushed normal to its plane: the hook's offset makes a torque, so the shaft bends and twists.
-    "jtip_out_of_plane_load": TipLoadProblem(
-        "jtip_out_of_plane_load", 40.0, True, 1.0, (0.0, 0.0, 1.0), 0.5, 80
-    ),
+    "jtip_out_of_plane_load": TipLoadProblem("jtip_out_of_plane_load", 40.0, True, 1.0, (0.0, 0.0, 1.0), 0.5, 80),
 }
 
 
@@ -379,9 +364,7 @@ def crosscheck(problem: TipLoadProblem) -> CaseResult:
     if not ours.settled:
         problems.append(f"our solver did not settle ({ours.settle_steps} steps)")
     if not reference.settled:
-        problems.append(
-            f"PyElastica did not settle ({reference.steps} steps of {reference.time_step_s:.2e} s)"
-        )
+        problems.append(f"PyElastica did not settle ({reference.steps} steps of {reference.time_step_s:.2e} s)")
     if referee > REFEREE_TOLERANCE:
         problems.append(
             f"reference untrusted: PyElastica is {referee:.3%} L from Kirchhoff (> {REFEREE_TOLERANCE:.1%})"
@@ -421,9 +404,7 @@ def pyelastica_convergence(name: str, refine: int = 2) -> CaseResult:
     problem = CROSSCHECK_PROBLEMS[name]
     ours = solve_ours(problem)
     coarse = solve_pyelastica(problem, ours.frame, ours.free_length_mm)
-    fine = solve_pyelastica(
-        problem, ours.frame, ours.free_length_mm, num_elements=refine * problem.num_elements
-    )
+    fine = solve_pyelastica(problem, ours.frame, ours.free_length_mm, num_elements=refine * problem.num_elements)
     change = float(np.linalg.norm(coarse.tip - fine.tip)) / ours.free_length_mm
     settled = coarse.settled and fine.settled
     error = change if settled else float("inf")

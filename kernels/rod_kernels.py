@@ -733,6 +733,73 @@ def frames_and_twist(
             ch_dtbar[e, p] = dtbar
 
 
+@wp.kernel
+def holonomy_forces(
+    chain_info: wp.array2d(dtype=wp.int32),
+    fault: wp.array(dtype=wp.int32),
+    ch_x: wp.array2d(dtype=wp.vec3d),
+    ch_len: wp.array2d(dtype=wp.float64),
+    ch_free: wp.array2d(dtype=wp.int32),
+    ch_B: wp.array2d(dtype=wp.float64),
+    ch_dtbar: wp.array2d(dtype=wp.vec3d),
+    ch_fext: wp.array2d(dtype=wp.vec3d),
+):
+    """The bending forces the lagged rest turning vectors leave out, added to each node's load.
+
+    The position solve holds every rest turning vector rho_p fixed, but rho_p moves with the
+    positions: with its incoming tangent u (locally, the frame turning minimally with u) and with
+    the roll of the Bishop frame transported from the sheath, which every hinge upstream of p
+    changes (the holonomy term of Bergou et al. 2008, section 7). Without those forces a curved tip
+    under an out-of-plane load settled where the torque about the shaft was not balanced (3.6% of L
+    from PyElastica; `kernels/elastica_crosscheck.py`), and a rolled J-tip lagged its hub. With r_p
+    the hinge's residual and B_p its stiffness:
+    - local: dE/dx_p = -dE/dx_{p-1} = -B ((rho.u) r_perp - rho_perp (u.r)) / |e_in|;
+    - holonomy: tau_p = dE_p/dpsi = -B r.(u x rho); hinge j (edges j-1, j) rolls the frames of every
+      edge from j on by dpsi_j, whose gradient is kb_j / 2|e_{j-1}| on x_{j-1}, -kb_j / 2|e_j| on
+      x_{j+1} and minus their sum on x_j, with kb_j = 2 e_{j-1} x e_j / (|e_{j-1}||e_j| + e_{j-1}.e_j);
+      so hinge j passes T_j = sum over p > j of tau_p to its three nodes.
+    The gradient was checked against finite differences of the energy with the frames recomputed
+    (tests/kernels/test_holonomy.py). Both terms are evaluated at the sub-step's start and enter
+    the Newton step as loads: their stiffness is the bending stiffness times the small turning
+    angle of one hinge, so lagging them keeps the step stable, and a static equilibrium is exact.
+    """
+    e = wp.tid()
+    if fault[e] != 0:
+        return
+    n = chain_info[e, 0]
+    suffix = F0  # T_j: sum of tau_p over the hinges p > j
+    for pp in range(n - 2):
+        p = n - 2 - pp  # hinges n - 2 ... 1, tip first
+        e_in = ch_x[e, p] - ch_x[e, p - 1]
+        e_out = ch_x[e, p + 1] - ch_x[e, p]
+        if suffix != F0:
+            la = wp.length(e_in)
+            lb = wp.length(e_out)
+            kb = wp.cross(e_in, e_out) * (wp.float64(2.0) / (la * lb + wp.dot(e_in, e_out)))
+            g_prev = kb * (suffix / (wp.float64(2.0) * la))
+            g_next = kb * (-suffix / (wp.float64(2.0) * lb))
+            if ch_free[e, p - 1] == 1:
+                ch_fext[e, p - 1] = ch_fext[e, p - 1] - g_prev
+            if ch_free[e, p + 1] == 1:
+                ch_fext[e, p + 1] = ch_fext[e, p + 1] - g_next
+            if ch_free[e, p] == 1:
+                ch_fext[e, p] = ch_fext[e, p] + g_prev + g_next
+        b = ch_B[e, p]
+        if b > F0:
+            rho = ch_dtbar[e, p]
+            la = wp.length(e_in)
+            u = e_in / la
+            r = e_out / ch_len[e, p] - e_in / ch_len[e, p - 1] - rho
+            ur = wp.dot(u, r)
+            urho = wp.dot(u, rho)
+            g_loc = ((r - u * ur) * urho - (rho - u * urho) * ur) * (-b / la)
+            if ch_free[e, p] == 1:
+                ch_fext[e, p] = ch_fext[e, p] - g_loc
+            if ch_free[e, p - 1] == 1:
+                ch_fext[e, p - 1] = ch_fext[e, p - 1] + g_loc
+            suffix = suffix - b * wp.dot(r, wp.cross(u, rho))
+
+
 @wp.func
 def add_block(
     diag: wp.array2d(dtype=wp.mat33d),

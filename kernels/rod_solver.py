@@ -8,7 +8,9 @@ space-parallel (Bishop) frame with torsional springs GJ/l. The rest turning vect
 pre-curved tip is expressed in the device's material frame, so rolling the device swings its tip.
 Twist is quasi-static (as in DER): one projected-Newton step of the tridiagonal twist problem per
 sub-step. The material frame entering the rest turning is lagged by one sub-step, which makes the
-position problem quadratic in bending.
+position problem quadratic in bending; the forces that the lag leaves out (the rest turning's own
+dependence on positions, including the holonomy of the transported frame) enter each sub-step as
+loads (`rod_kernels.holonomy_forces`), so static equilibria are those of the full energy.
 
 Coaxial coupling follows SOFA BeamAdapter (Duriez et al. 2006): where the devices overlap, the wire
 is slaved to the catheter centreline, so coaxiality is exact, and the overlap's bending stiffness is
@@ -663,6 +665,13 @@ class RodSolver:
             device=dev,
         )
         self._frames_and_twist(state, scene)
+        wp.launch(
+            K.holonomy_forces,
+            dim=e,
+            inputs=[self.chain_info, state.fault, self.ch_x, self.ch_len, self.ch_free, self.ch_B, self.ch_dtbar],
+            outputs=[self.ch_fext],
+            device=dev,
+        )
         for iteration in range(cfg.newton_iterations):
             if iteration > 0 or scene.walls is None:
                 self._query_walls(state, scene)  # the first iteration reuses the walls seen at the last sub-step's end

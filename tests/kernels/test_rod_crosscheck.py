@@ -9,14 +9,9 @@ import pytest
 from kernels.elastica_crosscheck import CROSSCHECK_CASES, require_pyelastica
 from tests.kernels.case_params import case_params
 
-# A genuine discrepancy of our solver, kept visible rather than loosened: for a load normal to the
-# J-tip plane our tip is ~3.6% of L from PyElastica (which agrees with the Kirchhoff rod to 0.02%).
-# Strict, so the test turns red (XPASS) once the solver is fixed and this marker must go.
-KNOWN_DISCREPANCIES = {
-    "jtip_out_of_plane_load": "rest turning vectors are lagged in the position solve; their position "
-    "dependence never reaches the bending forces, so torque about the shaft is not balanced (see the "
-    "module docstring)",
-}
+# Cases our solver is known to miss, marked strict xfail (none since the holonomy forces of
+# `kernels.rod_kernels.holonomy_forces` closed the out-of-plane J-tip case, 3.6% -> 0.005% of L).
+KNOWN_DISCREPANCIES: dict[str, str] = {}
 
 
 @pytest.fixture(scope="module")
