@@ -372,6 +372,16 @@ def rayleigh_damping_decay() -> CaseResult:
 STEVE_BETA_S = 0.2
 
 
+def jtip_roll_swing_deg(config: RodSolverConfig | None = None) -> float:
+    """Degrees a settled J-tip's plane turns in free space while the hub rolls 144 deg (180 deg/s, 6 steps).
+
+    A rigid roll would give 144; less is the lag of the time step (`scripts/study_substeps.py`).
+    """
+    bench, wire = _jtip_bench(config)
+    bench.settle()
+    return _tip_plane_swing(bench, wire, math.pi, 6, settle=False)
+
+
 def _steve_damped(beta_s: float = STEVE_BETA_S) -> RodSolverConfig:
     return RodSolverConfig(stiffness_damping_s=beta_s, newton_iterations=2)
 
@@ -406,12 +416,7 @@ def damped_tip_roll() -> CaseResult:
     Known to fail (`KNOWN_FAILURES`): the bending term damps the rate of the turning vector in world
     coordinates, which a rolling curved tip changes without deforming, so the roll is damped too.
     """
-    swings = []
-    for beta in (0.0, STEVE_BETA_S):
-        bench, wire = _jtip_bench(_steve_damped(beta))
-        bench.settle()
-        swings.append(_tip_plane_swing(bench, wire, math.pi, 6, settle=False))
-    undamped, damped = swings
+    undamped, damped = (jtip_roll_swing_deg(_steve_damped(beta)) for beta in (0.0, STEVE_BETA_S))
     return _result(
         "damped_tip_roll",
         abs(damped / undamped - 1.0),

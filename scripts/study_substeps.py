@@ -13,6 +13,8 @@ all ten patients:
   finest count given. One step only, because contact-rich trajectories amplify any difference
   (a 1e-9 mm nudge grows to ~1 mm in five steps; `envs/parity.py`);
 - a random-action soak (faults, worst wall penetration, episodes finished);
+- the roll of a J-tip in free space whose hub turns 144 deg in six steps
+  (`kernels.reference_cases.jtip_roll_swing_deg`; a rigid roll gives 144 deg);
 - raw simulator env steps/s at that batch size.
 
 Results go to stdout as a table (and JSON); record them in BENCHMARKS.md. Nothing is asserted.
@@ -36,6 +38,7 @@ from envs.config import EnvConfig  # noqa: E402
 from envs.io_utils import atomic_write_text  # noqa: E402
 from envs.soak import run_soak  # noqa: E402
 from envs.thrombonav_env import ACTION_DIM, ThromboNavEnv  # noqa: E402
+from kernels.reference_cases import jtip_roll_swing_deg  # noqa: E402
 from kernels.rod_solver import RodSolverConfig  # noqa: E402
 
 PUSH = (1.0, 0.0, 1.0, 0.3)  # catheter and wire forward, the wire turning slowly
@@ -150,6 +153,7 @@ def main() -> int:
                 "soak_faults": soak.faults,
                 "soak_worst_penetration_mm": soak.worst_penetration_mm,
                 "soak_episodes_finished": soak.episodes_finished,
+                "jtip_roll_deg": jtip_roll_swing_deg(RodSolverConfig(substeps=s, **ROD_OPTIONS)),
                 "raw_env_steps_per_s": raw_speed(s, args.num_envs, args.speed_steps, args.seed, args.device),
                 "num_envs": args.num_envs,
                 "device": args.device,
@@ -162,7 +166,8 @@ def main() -> int:
             f"median {r['tip_error_mm_median']:.4f} max {r['tip_error_mm_max']:.4f} mm, "
             f"nodes max {r['node_error_mm_max']:.4f} mm; soak faults "
             f"{r['soak_faults']} / {r['soak_env_steps']} steps, worst penetration "
-            f"{r['soak_worst_penetration_mm']:.3f} mm; {r['raw_env_steps_per_s']:.0f} raw env steps/s",
+            f"{r['soak_worst_penetration_mm']:.3f} mm; J-tip roll {r['jtip_roll_deg']:.1f} deg of 144; "
+            f"{r['raw_env_steps_per_s']:.0f} raw env steps/s",
             flush=True,
         )
         if args.json:
