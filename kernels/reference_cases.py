@@ -383,7 +383,7 @@ def jtip_roll_swing_deg(config: RodSolverConfig | None = None) -> float:
 
 
 def _steve_damped(beta_s: float = STEVE_BETA_S) -> RodSolverConfig:
-    return RodSolverConfig(stiffness_damping_s=beta_s, newton_iterations=2)
+    return RodSolverConfig(stiffness_damping_s=beta_s, newton_iterations=2, corotational_damping=True)
 
 
 def damped_free_feed() -> CaseResult:
@@ -413,8 +413,9 @@ def damped_tip_roll() -> CaseResult:
     back (SOFA's corotational beams damp deformation, not a rest shape carried round by the twist):
     its swing within 10% of the undamped one.
 
-    Known to fail (`KNOWN_FAILURES`): the bending term damps the rate of the turning vector in world
-    coordinates, which a rolling curved tip changes without deforming, so the roll is damped too.
+    Plain Rayleigh bending damping fails it (72.5 against 139.5 deg): it damps the rate of the turning
+    vector in world coordinates, which a rolling curved tip changes without deforming. So stEVE's
+    damping here is corotational (`RodSolverConfig.corotational_damping`), with two Newton iterations.
     """
     undamped, damped = (jtip_roll_swing_deg(_steve_damped(beta)) for beta in (0.0, STEVE_BETA_S))
     return _result(
@@ -482,9 +483,7 @@ def _point_polyline_distance(p: np.ndarray, line: np.ndarray) -> float:
 
 
 #: Cases that fail for a documented reason in the model (the test suite expects them to fail).
-KNOWN_FAILURES = {
-    "damped_tip_roll": "Rayleigh bending damping is not corotational: it damps a curved tip's roll (damped_tip_roll)",
-}
+KNOWN_FAILURES: dict[str, str] = {}  # documented known failures, marked strict xfail by the tests
 
 BEAM_CASES: dict[str, Callable[[], CaseResult]] = {
     "cantilever_small_deflection": cantilever_small_deflection,

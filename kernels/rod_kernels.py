@@ -28,6 +28,7 @@ UNKNOWN_GAP = wp.constant(wp.float64(-1.0e30))  # "no valid wall query yet": for
 
 F0 = wp.constant(wp.float64(0.0))
 F1 = wp.constant(wp.float64(1.0))
+NO_REST_TURNING = wp.constant(wp.vec3d(1.0e30, 0.0, 0.0))  # "no rest turning from the last sub-step"
 
 
 # ----------------------------------------------------------------------------------------- helpers
@@ -800,6 +801,38 @@ def holonomy_forces(
             suffix = suffix - b * wp.dot(r, wp.cross(u, rho))
 
 
+@wp.kernel
+def fold_rest_turning_rate(
+    chain_info: wp.array2d(dtype=wp.int32),
+    fault: wp.array(dtype=wp.int32),
+    n_cath: int,
+    damping: wp.float64,
+    ch_B: wp.array2d(dtype=wp.float64),
+    ch_dtbar: wp.array2d(dtype=wp.vec3d),
+    rest_turning: wp.array2d(dtype=wp.vec3d),
+):
+    """Corotational bending damping (`RodSolverConfig.corotational_damping`): damp deformation only.
+
+    The Rayleigh term damps the sub-step's change of the world turning vector, which a curved tip
+    rolled by its hub changes without deforming. The residual's change is that minus the rest
+    turning's own change; the latter is taken from the last sub-step (kept per device node in
+    `rest_turning`), so with `damping` = beta / dt the solve's rest turning becomes
+    rho + damping (rho - rho_prev). Runs after `holonomy_forces`, which needs the elastic rho.
+    """
+    e, p = wp.tid()
+    if fault[e] != 0 or p < 1 or p >= chain_info[e, 0] - 1:
+        return
+    g = chain_node(p, chain_info[e, 1], chain_info[e, 2], chain_info[e, 3], n_cath)
+    if ch_B[e, p] <= F0:
+        rest_turning[e, g] = NO_REST_TURNING
+        return
+    now = ch_dtbar[e, p]
+    before = rest_turning[e, g]
+    rest_turning[e, g] = now
+    if before[0] != NO_REST_TURNING[0] and damping > F0:
+        ch_dtbar[e, p] = now + (now - before) * damping
+
+
 @wp.func
 def add_block(
     diag: wp.array2d(dtype=wp.mat33d),
@@ -1221,6 +1254,7 @@ def place_along_route(
     force: wp.array2d(dtype=wp.float32),
     node_class: wp.array2d(dtype=wp.int32),
     wall_qgap: wp.array2d(dtype=wp.float64),
+    rest_turning: wp.array2d(dtype=wp.vec3d),
 ):
     """Lay every inserted node of environment `env_ids[r]` on route r at its depth (straight past
     the route's end). Only the environments being reset are launched (dim = (resets, nodes))."""
@@ -1235,6 +1269,7 @@ def place_along_route(
     force[e, g] = wp.float32(0.0)
     node_class[e, g] = 2
     wall_qgap[e, g] = UNKNOWN_GAP
+    rest_turning[e, g] = NO_REST_TURNING
     m = route_count[r]
     if depth <= F0 or m < 2:
         return

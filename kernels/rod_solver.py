@@ -40,7 +40,9 @@ at 80 sub-steps (`scripts/study_substeps.py`, BENCHMARKS.md). SOFA's Rayleigh st
 stEVE's value (`stiffness_damping_s = 0.2`: the dissipation potential (beta / 2h)|dx|^2_K of the
 elastic terms, contact excluded as SOFA's constraints are; the sheath's kinematic nodes contribute
 their feed to dx) converges much sooner, but it is not the default: unlike SOFA's corotational beams
-it also damps a curved tip's roll (reference case `damped_tip_roll`, a known failure).
+it also damps a curved tip's roll. `corotational_damping` removes the rest turning's own change (taken
+from the last sub-step) from the damped turning, which keeps the roll with two Newton iterations
+(reference case `damped_tip_roll`) but not with one, and two iterations are discontinuous in contact.
 `linear_solver = "cyclic_reduction"` solves the same Newton system as parallel work within each
 environment (`kernels/parallel_newton.py`), and `frames_solver = "parallel_scan"` does the same for
 the frames, twist step and rest turning (`kernels/parallel_frames.py`). Both are for GPUs, where
@@ -123,6 +125,7 @@ class RodSolverConfig:
     friction_speed_mm_s: float = 0.5  # below this sliding speed friction is viscous (regularised stick)
     velocity_damping: float = 1.0  # 1/s, mass-proportional
     stiffness_damping_s: float = 0.0  # s, Rayleigh stiffness-proportional (beta K v; stEVE's SOFA scenes: 0.2)
+    corotational_damping: bool = False  # bending damping of deformation only, not of a rolled rest shape
     max_speed_mm_s: float = 5e3  # fault bound on any node's speed
     junction_fraction: float = 0.25  # a wire node closer than this x spacing beyond the catheter tip stays slaved
     max_node_step_mm: float = 1.0  # trust region of one Newton step (no node jumps through a wall)
@@ -158,6 +161,7 @@ class RodSolverConfig:
                 "an int >= 0 (0 = automatic, 1 = no sharding)",
             ),
             ("cpu_graphs", isinstance(self.cpu_graphs, bool), "True or False"),
+            ("corotational_damping", isinstance(self.corotational_damping, bool), "True or False"),
             ("cuda_graphs", isinstance(self.cuda_graphs, bool), "True or False"),
             ("linear_solver", self.linear_solver in LINEAR_SOLVERS, f"one of {LINEAR_SOLVERS}"),
             ("frames_solver", self.frames_solver in FRAMES_SOLVERS, f"one of {FRAMES_SOLVERS}"),
@@ -235,6 +239,7 @@ class RodState:
     wall_qgap: wp.array  # (E, nodes) float64, wall clearance (mm) where the wall was last queried
     wall_qpos: wp.array  # (E, nodes) vec3d, that query point
     wall_normal: wp.array  # (E, nodes) vec3d, outward wall normal there
+    rest_turning: wp.array  # (E, nodes) vec3d, last sub-step's rest turning vector (corotational damping)
 
     @property
     def num_envs(self) -> int:
@@ -366,6 +371,7 @@ class RodSolver:
             wall_qgap=wp.full((e, n), -1.0e30, dtype=wp.float64, device=dev),
             wall_qpos=wp.zeros((e, n), dtype=wp.vec3d, device=dev),
             wall_normal=wp.zeros((e, n), dtype=wp.vec3d, device=dev),
+            rest_turning=wp.full((e, n), K.NO_REST_TURNING, dtype=wp.vec3d, device=dev),
         )
 
     def make_control(self) -> RodControl:
@@ -493,6 +499,7 @@ class RodSolver:
                     state.contact_force,
                     state.node_class,
                     state.wall_qgap,
+                    state.rest_turning,
                 ],
                 device=dev,
             )
@@ -672,6 +679,15 @@ class RodSolver:
             outputs=[self.ch_fext],
             device=dev,
         )
+        if cfg.corotational_damping:
+            beta = cfg.stiffness_damping_s if stiffness_damping_s is None else stiffness_damping_s
+            wp.launch(
+                K.fold_rest_turning_rate,
+                dim=(e, n),
+                inputs=[self.chain_info, state.fault, md.n_cath, wp.float64(beta / dt), self.ch_B, self.ch_dtbar],
+                outputs=[state.rest_turning],
+                device=dev,
+            )
         for iteration in range(cfg.newton_iterations):
             if iteration > 0 or scene.walls is None:
                 self._query_walls(state, scene)  # the first iteration reuses the walls seen at the last sub-step's end
