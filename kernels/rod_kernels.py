@@ -734,6 +734,15 @@ def frames_and_twist(
             ch_dtbar[e, p] = dtbar
 
 
+@wp.func
+def unload_gradient(
+    ch_fext: wp.array2d(dtype=wp.vec3d), ch_free: wp.array2d(dtype=wp.int32), e: int, m: int, grad: wp.vec3d
+):
+    """Add the load -grad to free chain node m (nodes below 0 or clamped take none)."""
+    if m >= 0 and ch_free[e, m] == 1:
+        ch_fext[e, m] = ch_fext[e, m] - grad
+
+
 @wp.kernel
 def holonomy_forces(
     chain_info: wp.array2d(dtype=wp.int32),
@@ -769,36 +778,40 @@ def holonomy_forces(
         return
     n = chain_info[e, 0]
     suffix = F0  # T_j: sum of tau_p over the hinges p > j
+    # Hinge p loads nodes p - 1, p and p + 1, so walking tip first, node p + 1 is complete after
+    # hinge p: two nodes' gradients wait in registers and each node's load is written once.
+    grad_next = wp.vec3d()  # node p + 1
+    grad_here = wp.vec3d()  # node p
     for pp in range(n - 2):
         p = n - 2 - pp  # hinges n - 2 ... 1, tip first
+        grad_prev = wp.vec3d()  # node p - 1
         e_in = ch_x[e, p] - ch_x[e, p - 1]
         e_out = ch_x[e, p + 1] - ch_x[e, p]
+        la = wp.length(e_in)
         if suffix != F0:
-            la = wp.length(e_in)
             lb = wp.length(e_out)
             kb = wp.cross(e_in, e_out) * (wp.float64(2.0) / (la * lb + wp.dot(e_in, e_out)))
             g_prev = kb * (suffix / (wp.float64(2.0) * la))
             g_next = kb * (-suffix / (wp.float64(2.0) * lb))
-            if ch_free[e, p - 1] == 1:
-                ch_fext[e, p - 1] = ch_fext[e, p - 1] - g_prev
-            if ch_free[e, p + 1] == 1:
-                ch_fext[e, p + 1] = ch_fext[e, p + 1] - g_next
-            if ch_free[e, p] == 1:
-                ch_fext[e, p] = ch_fext[e, p] + g_prev + g_next
+            grad_prev = grad_prev + g_prev
+            grad_next = grad_next + g_next
+            grad_here = grad_here - (g_prev + g_next)
         b = ch_B[e, p]
         if b > F0:
             rho = ch_dtbar[e, p]
-            la = wp.length(e_in)
             u = e_in / la
             r = e_out / ch_len[e, p] - e_in / ch_len[e, p - 1] - rho
             ur = wp.dot(u, r)
             urho = wp.dot(u, rho)
             g_loc = ((r - u * ur) * urho - (rho - u * urho) * ur) * (-b / la)
-            if ch_free[e, p] == 1:
-                ch_fext[e, p] = ch_fext[e, p] - g_loc
-            if ch_free[e, p - 1] == 1:
-                ch_fext[e, p - 1] = ch_fext[e, p - 1] + g_loc
+            grad_here = grad_here + g_loc
+            grad_prev = grad_prev - g_loc
             suffix = suffix - b * wp.dot(r, wp.cross(u, rho))
+        unload_gradient(ch_fext, ch_free, e, p + 1, grad_next)
+        grad_next = grad_here
+        grad_here = grad_prev
+    unload_gradient(ch_fext, ch_free, e, 1, grad_next)
+    unload_gradient(ch_fext, ch_free, e, 0, grad_here)
 
 
 @wp.kernel
