@@ -1,0 +1,76 @@
+"""Compile every Warp kernel module of the project for CUDA on a machine without a GPU.
+
+    WARP_CACHE_PATH=.warp_cuda_cache python scripts/precompile_cuda.py [--arch 90] [--ptx-arch 75]
+
+Why: a fresh GPU machine (the `device` tool's) starts with an empty Warp kernel cache, and its first
+commands spend a minute or more in NVRTC before any kernel runs. Warp's bundled NVRTC compiles for
+any architecture without a device, so this script fills the kernel cache ahead of time, in the
+layout Warp's runtime looks up (`<cache>/<module id>/<module id>.sm<arch>.cubin` or `.ptx`, and the
+module's `.meta`). Both formats are written because the runtime picks one from the driver it finds:
+CUBIN for the card's own architecture (`--arch`, 90 = H100 and H200), or PTX at Warp's default PTX
+target (`--ptx-arch`, Warp's default 75). Module identifiers are content hashes, so a cache built
+from other sources is simply not used.
+
+It doubles as a check that every module's CUDA code generates and compiles
+(`tests/kernels/test_cuda_compile.py`), which CI, having no GPU, cannot otherwise see.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import pkgutil
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import warp as wp  # noqa: E402
+
+import kernels  # noqa: E402
+
+
+def kernel_modules() -> list[str]:
+    """Names of the modules of the `kernels` package that define Warp kernels."""
+    names = []
+    for info in pkgutil.iter_modules(kernels.__path__, prefix="kernels."):
+        importlib.import_module(info.name)
+        module = wp.get_module(info.name)
+        if module.kernels:
+            names.append(info.name)
+    return names
+
+
+def precompile(names: list[str], arch: int, ptx_arch: int, cache_dir: Path | None = None) -> list[Path]:
+    """CUBIN for `arch` and PTX for `ptx_arch` of each module, under the kernel cache (or `cache_dir`)."""
+    root = Path(cache_dir if cache_dir is not None else wp.config.kernel_cache_dir)
+    written = []
+    for name in names:
+        module = wp.get_module(name)
+        target = root / module.get_module_identifier()
+        start = time.perf_counter()
+        written += wp.compile_aot_module(module, arch=arch, module_dir=target, use_ptx=False)
+        written += wp.compile_aot_module(module, arch=ptx_arch, module_dir=target, use_ptx=True)
+        print(f"{name}: sm{arch} cubin + sm{ptx_arch} ptx in {time.perf_counter() - start:.1f} s -> {target}")
+    return written
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--arch", type=int, default=90, help="CUBIN architecture (90: H100, H200)")
+    parser.add_argument("--ptx-arch", type=int, default=75, help="PTX architecture (Warp's default PTX target)")
+    parser.add_argument("--cache-dir", type=Path, help="write here instead of Warp's kernel cache")
+    args = parser.parse_args()
+    for flag, value in (("--arch", args.arch), ("--ptx-arch", args.ptx_arch)):
+        if value < 50 or value > 130:
+            parser.error(f"{flag} {value} is not a CUDA compute capability (e.g. 75, 80, 90)")
+    wp.init()
+    names = kernel_modules()
+    files = precompile(names, args.arch, args.ptx_arch, args.cache_dir)
+    print(f"{len(names)} modules, {len(files)} files")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
