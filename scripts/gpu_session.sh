@@ -30,6 +30,11 @@ sac_replay_bench() {  # the SAC training's batch shape, replay in host memory an
     --batch-size 128 --replay-device cpu cuda --replay-fill 500000 --json "$OUT/bench_train_sac_replay.json" 2>&1 \
     | tail -6
 }
+load_kernels() {  # load every kernel module on the GPU first: "(cached)" when a precompiled cache came along
+  timeout 240 python3 -c "
+import warp as wp, kernels.sdf as a, kernels.rod_kernels as b, kernels.centerline as c, kernels.parallel_newton as d, kernels.parallel_frames as e
+for m in (a, b, c, d, e): wp.load_module(m, device='cuda:0')" 2>&1 | grep "^Module" | tee "$OUT/kernel_load.txt"
+}
 trap 'tar czf "$OUT/warp_cuda_cache.tgz" .warp_cuda_cache 2>/dev/null' EXIT
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | tee "$OUT/gpu.txt"
 stage=${1:?stage: probe | bench | profile | core | mini | bench_tdmpc2 | bench_compile | sac_speed | sac_a1 | gpu_short}
@@ -75,6 +80,7 @@ case "$stage" in
     done
     ;;
   core)  # the most measurements one call can hold, most needed first
+    load_kernels
     timeout 100 python3 scripts/gpu_check.py --device cuda:0 --skip-cases \
       --cpu-reference .device-carry/parity/parity_cpu.npz --save-trajectory "$OUT/parity_cuda.npz" \
       --json "$OUT/gpu_parity.json" 2>&1 | grep -v "^Module\|^Warp\|^   \|warn"
@@ -93,6 +99,7 @@ case "$stage" in
       --json "$OUT/bench_tdmpc2_cuda.json" 2>&1 | tail -25
     ;;
   mini)  # for the last few minutes of a session's device time: the kernel measurements only
+    load_kernels
     timeout 75 python3 scripts/gpu_check.py --device cuda:0 --skip-cases \
       --cpu-reference .device-carry/parity/parity_cpu.npz --save-trajectory "$OUT/parity_cuda.npz" \
       --json "$OUT/gpu_parity.json" 2>&1 | grep -v "^Module\|^Warp\|^   \|warn"
