@@ -95,8 +95,8 @@ def test_bad_cpu_threads_is_refused_by_name(bad):
         RodSolverConfig(cpu_threads=bad)
 
 
-@pytest.mark.parametrize("name", ["cpu_graphs", "cuda_graphs"])
-def test_graph_switches_must_be_booleans(name):
+@pytest.mark.parametrize("name", ["cpu_graphs", "cuda_graphs", "corotational_damping"])
+def test_boolean_switches_must_be_booleans(name):
     with pytest.raises(ValueError, match=f"{name} = 'yes' is invalid; must be True or False"):
         RodSolverConfig(**{name: "yes"})
 
