@@ -274,12 +274,14 @@ def place_kinematic_nodes(
     force: wp.array2d(dtype=wp.float32),
     node_class: wp.array2d(dtype=wp.int32),
     wall_qgap: wp.array2d(dtype=wp.float64),
+    rest_turning: wp.array2d(dtype=wp.vec3d),
     x_start: wp.array2d(dtype=wp.vec3d),
 ):
     """Nodes in the sheath follow the insertion axis; guidewire nodes inside the catheter follow its centreline.
 
     `x_start` keeps every node's position from before this placement: the sub-step's displacement
-    of a kinematic node (the feed), which the Rayleigh damping of its elastic terms must see.
+    of a kinematic node (the feed), which the Rayleigh damping of its elastic terms must see. These
+    nodes are off the chain, so their last rest turning (`fold_rest_turning_rate`) is forgotten.
     """
     e, g = wp.tid()
     if fault[e] != 0:  # frozen (another environment's relaxation) or faulted: left as it is
@@ -297,6 +299,7 @@ def place_kinematic_nodes(
         force[e, g] = wp.float32(0.0)
         node_class[e, g] = 0
         wall_qgap[e, g] = UNKNOWN_GAP
+        rest_turning[e, g] = NO_REST_TURNING
         return
     slaved = dev == 1 and chain_info[e, 2] > 0 and (g - n_cath) < chain_info[e, 6]
     was_slaved = node_class[e, g] == 1
@@ -314,6 +317,7 @@ def place_kinematic_nodes(
         v[e, g] = v[e, j] * (F1 - a) + v[e, j + 1] * a
         force[e, g] = wp.float32(0.0)
         wall_qgap[e, g] = UNKNOWN_GAP
+        rest_turning[e, g] = NO_REST_TURNING
 
 
 @wp.kernel

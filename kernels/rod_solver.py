@@ -575,6 +575,7 @@ class RodSolver:
                 state.contact_force,
                 state.node_class,
                 state.wall_qgap,
+                state.rest_turning,
                 self.x_start,
             ],
             device=md.device,
