@@ -31,9 +31,7 @@ sac_replay_bench() {  # the SAC training's batch shape, replay in host memory an
     | tail -6
 }
 load_kernels() {  # load every kernel module on the GPU first: "(cached)" when a precompiled cache came along
-  timeout 240 python3 -c "
-import warp as wp, kernels.sdf as a, kernels.rod_kernels as b, kernels.centerline as c, kernels.parallel_newton as d, kernels.parallel_frames as e
-for m in (a, b, c, d, e): wp.load_module(m, device='cuda:0')" 2>&1 | grep "^Module" | tee "$OUT/kernel_load.txt"
+  timeout 240 python3 scripts/precompile_cuda.py --load-on cuda:0 2>&1 | grep "^Module" | tee "$OUT/kernel_load.txt"
 }
 trap 'tar czf "$OUT/warp_cuda_cache.tgz" .warp_cuda_cache 2>/dev/null' EXIT
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | tee "$OUT/gpu.txt"

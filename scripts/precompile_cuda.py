@@ -42,8 +42,9 @@ def kernel_modules() -> list[str]:
     return names
 
 
-def precompile(names: list[str], arch: int, ptx_arch: int, cache_dir: Path | None = None) -> list[Path]:
-    """CUBIN for `arch` and PTX for `ptx_arch` of each module, under the kernel cache (or `cache_dir`)."""
+def precompile(names: list[str], arch: int, ptx_arch: int | None, cache_dir: Path | None = None) -> list[Path]:
+    """CUBIN for `arch` (and PTX for `ptx_arch`, unless None) of each module, under the kernel cache
+    (or `cache_dir`), each module in its own `<module id>` folder as the runtime expects."""
     root = Path(cache_dir if cache_dir is not None else wp.config.kernel_cache_dir)
     written = []
     for name in names:
@@ -51,8 +52,10 @@ def precompile(names: list[str], arch: int, ptx_arch: int, cache_dir: Path | Non
         target = root / module.get_module_identifier()
         start = time.perf_counter()
         written += wp.compile_aot_module(module, arch=arch, module_dir=target, use_ptx=False)
-        written += wp.compile_aot_module(module, arch=ptx_arch, module_dir=target, use_ptx=True)
-        print(f"{name}: sm{arch} cubin + sm{ptx_arch} ptx in {time.perf_counter() - start:.1f} s -> {target}")
+        if ptx_arch is not None:
+            written += wp.compile_aot_module(module, arch=ptx_arch, module_dir=target, use_ptx=True)
+        formats = f"sm{arch} cubin" + (f" + sm{ptx_arch} ptx" if ptx_arch is not None else "")
+        print(f"{name}: {formats} in {time.perf_counter() - start:.1f} s -> {target}")
     return written
 
 
@@ -61,12 +64,19 @@ def main() -> int:
     parser.add_argument("--arch", type=int, default=90, help="CUBIN architecture (90: H100, H200)")
     parser.add_argument("--ptx-arch", type=int, default=75, help="PTX architecture (Warp's default PTX target)")
     parser.add_argument("--cache-dir", type=Path, help="write here instead of Warp's kernel cache")
+    parser.add_argument(
+        "--load-on", metavar="DEVICE", help="instead, load every module on DEVICE (on the GPU: shows '(cached)' or not)"
+    )
     args = parser.parse_args()
     for flag, value in (("--arch", args.arch), ("--ptx-arch", args.ptx_arch)):
         if value < 50 or value > 130:
             parser.error(f"{flag} {value} is not a CUDA compute capability (e.g. 75, 80, 90)")
     wp.init()
     names = kernel_modules()
+    if args.load_on is not None:
+        for name in names:
+            wp.load_module(name, device=args.load_on)  # Warp prints each module's load, cached or compiled
+        return 0
     files = precompile(names, args.arch, args.ptx_arch, args.cache_dir)
     print(f"{len(names)} modules, {len(files)} files")
     return 0

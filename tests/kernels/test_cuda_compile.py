@@ -34,10 +34,9 @@ def test_every_kernel_module_compiles_for_cuda(tmp_path):
     script = _script()
     names = script.kernel_modules()
     assert EXPECTED <= set(names), f"kernel modules found: {names}"
+    script.precompile(names, arch=90, ptx_arch=None, cache_dir=tmp_path)
     for name in names:
-        module = wp.get_module(name)
-        files = wp.compile_aot_module(module, arch=90, module_dir=tmp_path / name, use_ptx=False)
-        binaries = [f for f in files if f.suffix == ".cubin"]
-        assert binaries and all(f.stat().st_size > 0 for f in binaries), f"{name}: no sm_90 CUBIN in {files}"
-        meta = tmp_path / name / f"{module.get_module_identifier()}.meta"
-        assert meta.exists(), f"{name}: no module metadata written"
+        folder = tmp_path / wp.get_module(name).get_module_identifier()
+        binaries = list(folder.glob("*.sm90.cubin"))
+        assert binaries and all(f.stat().st_size > 0 for f in binaries), f"{name}: no sm_90 CUBIN in {folder}"
+        assert (folder / f"{folder.name}.meta").exists(), f"{name}: no module metadata written"
