@@ -154,8 +154,10 @@ case "$stage" in
     cp "$RUNS/gpu_short/report/single_task/table.md" "$OUT/table1.md" 2>/dev/null
     (cd "$RUNS/gpu_short" && { ls -d report pipeline.json 2>/dev/null; find . -name metrics.csv -o -name stage_done.json \
       -o -name train.log; } | tar czf "$OUT/gpu_short_results.tgz" -T -) 2>/dev/null
-    python3 scripts/export_weights.py --pipeline "$RUNS/gpu_short" --out-dir /tmp/weights 2>&1 | tail -8
-    tar czf "$OUT/gpu_short_weights.tgz" -C /tmp weights 2>/dev/null
+    # The multi-task agents in half precision, one file each (all seven agents in float32 are ~100 MB,
+    # over the device tool's 16 MiB per file).
+    python3 scripts/export_weights.py --pipeline "$RUNS/gpu_short" --out-dir /tmp/weights --half 2>&1 | tail -8
+    cp /tmp/weights/multi_task_*.pt "$OUT"/ 2>/dev/null
     ;;
   *)
     echo "unknown stage '$stage'; valid: probe, bench, profile, core, mini, bench_tdmpc2, bench_compile, sac_speed, sac_a1, gpu_short" >&2
