@@ -28,7 +28,9 @@ import warp as wp
 from kernels.rod_kernels import (
     F0,
     F1,
+    Chain,
     ChainInfo,
+    RodParams,
     chain_node,
     rest_turning,
     twist_coupling,
@@ -46,36 +48,32 @@ _FOLD_COS = wp.constant(wp.float64(-0.999999))
 @wp.func
 def wire_segment_under(
     depth: wp.float64,
-    node_s: wp.array(dtype=wp.float64),
-    lengths: wp.array(dtype=wp.float64),
+    md: RodParams,
     inserted: wp.array2d(dtype=wp.float64),
     e: int,
-    n_cath: int,
-    n_wire: int,
 ):
     """The guidewire segment at chain depth `depth` (the answer `coverage`'s forward walk reaches)."""
-    sw = depth + lengths[1] - inserted[e, 1]
-    lo = n_cath
-    hi = n_cath + n_wire
-    return wp.clamp(upper_bound(node_s, lo, hi, sw) - 1, lo, hi - 2)
+    sw = depth + md.lengths[1] - inserted[e, 1]
+    lo = md.n_cath
+    hi = md.n_cath + md.n_wire
+    return wp.clamp(upper_bound(md.node_s, lo, hi, sw) - 1, lo, hi - 2)
 
 
 @wp.kernel
 def pf_hinge_rotations(
-    chain_info: wp.array(dtype=ChainInfo),
+    ch: Chain,
     fault: wp.array(dtype=wp.int32),
-    ch_x: wp.array2d(dtype=wp.vec3d),
     rotation: wp.array2d(dtype=wp.quatd),
 ):
     """Minimal rotation at hinge p taking edge p - 1's tangent to edge p's (identity at p = 0 and beyond)."""
     e, p = wp.tid()
     if fault[e] != 0:
         return
-    n = chain_info[e].count
+    n = ch.info[e].count
     q = wp.quatd(F0, F0, F0, F1)
     if p >= 1 and p < n - 1:
-        t1 = wp.normalize(ch_x[e, p] - ch_x[e, p - 1])
-        t2 = wp.normalize(ch_x[e, p + 1] - ch_x[e, p])
+        t1 = wp.normalize(ch.x[e, p] - ch.x[e, p - 1])
+        t2 = wp.normalize(ch.x[e, p + 1] - ch.x[e, p])
         c = wp.dot(t1, t2)
         if c >= _FOLD_COS:
             axis = wp.cross(t1, t2)
@@ -102,43 +100,32 @@ def pf_scan_rotations(
 
 @wp.kernel
 def pf_frames(
-    chain_info: wp.array(dtype=ChainInfo),
+    ch: Chain,
     ref_normal: wp.array(dtype=wp.vec3d),
     fault: wp.array(dtype=wp.int32),
-    ch_x: wp.array2d(dtype=wp.vec3d),
     prefix: wp.array2d(dtype=wp.quatd),
-    ch_d1: wp.array2d(dtype=wp.vec3d),
 ):
     """Bishop frame (first director) of chain edge p: the sheath frame carried by the composed rotations."""
     e, p = wp.tid()
-    if fault[e] != 0 or p >= chain_info[e].count - 1:
+    if fault[e] != 0 or p >= ch.info[e].count - 1:
         return
-    t0 = wp.normalize(ch_x[e, 1] - ch_x[e, 0])
+    t0 = wp.normalize(ch.x[e, 1] - ch.x[e, 0])
     d = ref_normal[e]
     d = wp.normalize(d - t0 * wp.dot(d, t0))
     if p > 0:
-        t = wp.normalize(ch_x[e, p + 1] - ch_x[e, p])
+        t = wp.normalize(ch.x[e, p + 1] - ch.x[e, p])
         d = wp.quat_rotate(prefix[e, p], d)
         d = wp.normalize(d - t * wp.dot(d, t))
-    ch_d1[e, p] = d
+    ch.d1[e, p] = d
 
 
 @wp.kernel
 def pf_coupling(
-    node_s: wp.array(dtype=wp.float64),
-    node_EI: wp.array(dtype=wp.float64),
-    node_kappa: wp.array(dtype=wp.float64),
-    lengths: wp.array(dtype=wp.float64),
-    n_cath: int,
-    n_wire: int,
+    md: RodParams,
     inserted: wp.array2d(dtype=wp.float64),
-    chain_info: wp.array(dtype=ChainInfo),
+    ch: Chain,
     fault: wp.array(dtype=wp.int32),
-    ch_x: wp.array2d(dtype=wp.vec3d),
-    ch_depth: wp.array2d(dtype=wp.float64),
-    ch_len: wp.array2d(dtype=wp.float64),
     phi: wp.array2d(dtype=wp.float64),
-    ch_d1: wp.array2d(dtype=wp.vec3d),
     cp_grad: wp.array2d(dtype=wp.vec2d),
     cp_active: wp.array2d(dtype=wp.vec2i),
     cp_wire_node: wp.array2d(dtype=wp.int32),
@@ -148,17 +135,16 @@ def pf_coupling(
     e, p = wp.tid()
     if fault[e] != 0:
         return
-    n = chain_info[e].count
+    n = ch.info[e].count
     cp_active[e, p] = wp.vec2i(0, 0)
     cp_wire_node[e, p] = -1
     if p < 1 or p >= n - 1:
         return
-    g = chain_node(p, chain_info[e].c_start, chain_info[e].c_count, chain_info[e].w_start, n_cath)
-    jw = wire_segment_under(ch_depth[e, p], node_s, lengths, inserted, e, n_cath, n_wire)
+    g = chain_node(p, ch.info[e].c_start, ch.info[e].c_count, ch.info[e].w_start, md.n_cath)
+    jw = wire_segment_under(ch.depth[e, p], md, inserted, e)
     grad_c, hess_c, active_c, wnode, grad_w, hess_w, active_w, jw = twist_coupling(
-        e, p, g, n_cath, n_wire, chain_info[e].c_count, chain_info[e].first_free, node_s, node_EI, node_kappa, lengths,
-        inserted, phi, ch_x, ch_depth, ch_len, ch_d1, jw,
-    )  # fmt: skip
+        e, p, g, md, ch.info[e].c_count, ch.info[e].first_free, inserted, phi, ch, jw
+    )
     cp_grad[e, p] = wp.vec2d(grad_c, hess_c)
     cp_active[e, p] = wp.vec2i(active_c, active_w)
     cp_wire_node[e, p] = wnode  # kept where inactive too: the search needs the whole ordered sequence
@@ -225,11 +211,7 @@ def pf_gather_twist(
 
 @wp.kernel
 def pf_twist_solve(
-    node_s: wp.array(dtype=wp.float64),
-    edge_GJ: wp.array(dtype=wp.float64),
-    lengths: wp.array(dtype=wp.float64),
-    n_cath: int,
-    n_wire: int,
+    md: RodParams,
     inserted: wp.array2d(dtype=wp.float64),
     fault: wp.array(dtype=wp.int32),
     phi: wp.array2d(dtype=wp.float64),
@@ -242,45 +224,31 @@ def pf_twist_solve(
     e, dev = wp.tid()
     if fault[e] != 0:
         return
-    twist_newton_step(e, dev, n_cath, n_wire, node_s, edge_GJ, lengths, inserted, phi, tw_grad, tw_hess, tw_c, tw_d)
+    twist_newton_step(e, dev, md, inserted, phi, tw_grad, tw_hess, tw_c, tw_d)
 
 
 @wp.kernel
 def pf_rest_turning(
-    node_s: wp.array(dtype=wp.float64),
-    node_EI: wp.array(dtype=wp.float64),
-    node_kappa: wp.array(dtype=wp.float64),
-    lengths: wp.array(dtype=wp.float64),
-    n_cath: int,
-    n_wire: int,
+    md: RodParams,
     inserted: wp.array2d(dtype=wp.float64),
-    chain_info: wp.array(dtype=ChainInfo),
+    ch: Chain,
     fault: wp.array(dtype=wp.int32),
-    ch_x: wp.array2d(dtype=wp.vec3d),
-    ch_depth: wp.array2d(dtype=wp.float64),
-    ch_len: wp.array2d(dtype=wp.float64),
     phi: wp.array2d(dtype=wp.float64),
-    ch_d1: wp.array2d(dtype=wp.vec3d),
-    ch_B: wp.array2d(dtype=wp.float64),
-    ch_dtbar: wp.array2d(dtype=wp.vec3d),
 ):
     """Combined bending stiffness and rest turning vector of chain node p (zero at the chain's ends)."""
     e, p = wp.tid()
     if fault[e] != 0:
         return
-    n = chain_info[e].count
+    n = ch.info[e].count
     if p >= n:
         return
     b = F0
     dtbar = wp.vec3d(F0, F0, F0)
     if p >= 1 and p < n - 1:
-        c_start = chain_info[e].c_start
-        c_count = chain_info[e].c_count
-        g = chain_node(p, c_start, c_count, chain_info[e].w_start, n_cath)
-        jw = wire_segment_under(ch_depth[e, p], node_s, lengths, inserted, e, n_cath, n_wire)
-        b, dtbar, jw = rest_turning(
-            e, p, g, n_cath, n_wire, c_start, c_count, chain_info[e].first_free, node_s, node_EI, node_kappa, lengths,
-            inserted, phi, ch_x, ch_depth, ch_len, ch_d1, jw,
-        )  # fmt: skip
-    ch_B[e, p] = b
-    ch_dtbar[e, p] = dtbar
+        c_start = ch.info[e].c_start
+        c_count = ch.info[e].c_count
+        g = chain_node(p, c_start, c_count, ch.info[e].w_start, md.n_cath)
+        jw = wire_segment_under(ch.depth[e, p], md, inserted, e)
+        b, dtbar, jw = rest_turning(e, p, g, md, c_start, c_count, ch.info[e].first_free, inserted, phi, ch, jw)
+    ch.B[e, p] = b
+    ch.dtbar[e, p] = dtbar

@@ -35,7 +35,7 @@ other. Units as in `kernels/rod_kernels.py`.
 
 import warp as wp
 
-from kernels.rod_kernels import F0, F1, ChainInfo, bending_residual, node_term, stretch_term
+from kernels.rod_kernels import F0, F1, Chain, NewtonParams, RodParams, bending_residual, node_term, stretch_term
 
 wp.set_module_options({"enable_backward": False})
 
@@ -121,26 +121,9 @@ def assembled_row(
     c_start: int,
     c_count: int,
     w_start: int,
-    n_cath: int,
-    dt: wp.float64,
-    contact_stiffness: wp.float64,
-    friction: wp.float64,
-    friction_speed: wp.float64,
-    velocity_damping: wp.float64,
-    stiffness_damping: wp.float64,
-    edge_EA: wp.array(dtype=wp.float64),
-    ch_x: wp.array2d(dtype=wp.vec3d),
-    ch_x0: wp.array2d(dtype=wp.vec3d),
-    ch_v0: wp.array2d(dtype=wp.vec3d),
-    ch_len: wp.array2d(dtype=wp.float64),
-    ch_mass: wp.array2d(dtype=wp.float64),
-    ch_free: wp.array2d(dtype=wp.int32),
-    ch_B: wp.array2d(dtype=wp.float64),
-    ch_dtbar: wp.array2d(dtype=wp.vec3d),
-    ch_gap: wp.array2d(dtype=wp.float64),
-    ch_normal: wp.array2d(dtype=wp.vec3d),
-    ch_force0: wp.array2d(dtype=wp.float64),
-    ch_fext: wp.array2d(dtype=wp.vec3d),
+    md: RodParams,
+    sp: NewtonParams,
+    ch: Chain,
 ):
     """Block row p of the Newton system: blocks (p, p), (p, p - 1), (p, p - 2) and the right-hand side.
 
@@ -154,36 +137,33 @@ def assembled_row(
     r = wp.vec3d()
     if p >= n:
         return eye, s1, s2, r
-    if ch_free[e, p] == 0:
+    if ch.free[e, p] == 0:
         return eye, s1, s2, r
-    grad, hess = node_term(
-        e, p, dt, contact_stiffness, friction, friction_speed, velocity_damping,
-        ch_x, ch_x0, ch_v0, ch_mass, ch_gap, ch_normal, ch_force0, ch_fext,
-    )  # fmt: skip
+    grad, hess = node_term(e, p, sp, ch)
     r = r + (-grad)
     d = d + hess
-    damping = stiffness_damping / dt
+    damping = sp.stiffness_damping / sp.dt
     if p >= 1:  # the edge from the node before: this node is its far end
-        f, kmat = stretch_term(e, p - 1, c_start, c_count, w_start, n_cath, edge_EA, ch_len, ch_x, ch_x0, damping)
+        f, kmat = stretch_term(e, p - 1, c_start, c_count, w_start, md, ch, damping)
         r = r + (-f)
         d = d + kmat
-        if ch_free[e, p - 1] == 1:
+        if ch.free[e, p - 1] == 1:
             s1 = s1 + (-kmat)
     if p + 1 < n:  # the edge to the next node
-        f, kmat = stretch_term(e, p, c_start, c_count, w_start, n_cath, edge_EA, ch_len, ch_x, ch_x0, damping)
+        f, kmat = stretch_term(e, p, c_start, c_count, w_start, md, ch, damping)
         r = r + f
         d = d + kmat
     for q in range(p - 1, p + 2):  # hinges whose three nodes include p
         if q >= 1 and q <= n - 2:
-            w = ch_B[e, q]
+            w = ch.B[e, q]
             if w > F0:
-                res, coef = bending_residual(e, q, ch_len, ch_x, ch_dtbar, ch_x0, damping)
+                res, coef = bending_residual(e, q, ch, damping)
                 w_hess = w * (F1 + damping)
                 a = p - q + 1
                 r = r + (-res * (w * coef[a]))
                 for b in range(a + 1):
                     nb = q - 1 + b
-                    if ch_free[e, nb] == 1:
+                    if ch.free[e, nb] == 1:
                         h = eye * (w_hess * coef[a] * coef[b])
                         if nb == p:
                             d = d + h
@@ -196,28 +176,10 @@ def assembled_row(
 
 @wp.kernel
 def assemble_pairs(
-    chain_info: wp.array(dtype=ChainInfo),
+    ch: Chain,
     fault: wp.array(dtype=wp.int32),
-    dt: wp.float64,
-    contact_stiffness: wp.float64,
-    friction: wp.float64,
-    friction_speed: wp.float64,
-    velocity_damping: wp.float64,
-    stiffness_damping: wp.float64,
-    edge_EA: wp.array(dtype=wp.float64),
-    n_cath: int,
-    ch_x: wp.array2d(dtype=wp.vec3d),
-    ch_x0: wp.array2d(dtype=wp.vec3d),
-    ch_v0: wp.array2d(dtype=wp.vec3d),
-    ch_len: wp.array2d(dtype=wp.float64),
-    ch_mass: wp.array2d(dtype=wp.float64),
-    ch_free: wp.array2d(dtype=wp.int32),
-    ch_B: wp.array2d(dtype=wp.float64),
-    ch_dtbar: wp.array2d(dtype=wp.vec3d),
-    ch_gap: wp.array2d(dtype=wp.float64),
-    ch_normal: wp.array2d(dtype=wp.vec3d),
-    ch_force0: wp.array2d(dtype=wp.float64),
-    ch_fext: wp.array2d(dtype=wp.vec3d),
+    sp: NewtonParams,
+    md: RodParams,
     cr_diag: wp.array2d(dtype=mat66d),
     cr_low: wp.array2d(dtype=mat66d),
     cr_rhs: wp.array2d(dtype=vec6d),
@@ -226,20 +188,12 @@ def assemble_pairs(
     e, k = wp.tid()
     if fault[e] != 0:
         return
-    n = chain_info[e].count
-    c_start = chain_info[e].c_start
-    c_count = chain_info[e].c_count
-    w_start = chain_info[e].w_start
-    d0, s10, s20, r0 = assembled_row(
-        e, 2 * k, n, c_start, c_count, w_start, n_cath, dt, contact_stiffness, friction, friction_speed,
-        velocity_damping, stiffness_damping, edge_EA, ch_x, ch_x0, ch_v0, ch_len, ch_mass, ch_free, ch_B,
-        ch_dtbar, ch_gap, ch_normal, ch_force0, ch_fext,
-    )  # fmt: skip
-    d1, s11, s21, r1 = assembled_row(
-        e, 2 * k + 1, n, c_start, c_count, w_start, n_cath, dt, contact_stiffness, friction, friction_speed,
-        velocity_damping, stiffness_damping, edge_EA, ch_x, ch_x0, ch_v0, ch_len, ch_mass, ch_free, ch_B,
-        ch_dtbar, ch_gap, ch_normal, ch_force0, ch_fext,
-    )  # fmt: skip
+    n = ch.info[e].count
+    c_start = ch.info[e].c_start
+    c_count = ch.info[e].c_count
+    w_start = ch.info[e].w_start
+    d0, s10, s20, r0 = assembled_row(e, 2 * k, n, c_start, c_count, w_start, md, sp, ch)
+    d1, s11, s21, r1 = assembled_row(e, 2 * k + 1, n, c_start, c_count, w_start, md, sp, ch)
     cr_diag[k, e] = blocks6(d0, wp.transpose(s11), s11, d1)
     # Node 2k couples to 2k - 2 (s20) and 2k - 1 (s10); node 2k + 1 only to 2k - 1 (s21).
     cr_low[k, e] = blocks6(s20, s10, wp.mat33d(), s21)
@@ -322,10 +276,9 @@ def pair_component(cr_rhs: wp.array2d(dtype=vec6d), e: int, p: int):
 
 @wp.kernel
 def newton_shrink(
-    chain_info: wp.array(dtype=ChainInfo),
+    ch: Chain,
     fault: wp.array(dtype=wp.int32),
     max_step: wp.float64,
-    ch_free: wp.array2d(dtype=wp.int32),
     cr_rhs: wp.array2d(dtype=vec6d),
     shrink: wp.array(dtype=wp.float64),
 ):
@@ -334,8 +287,8 @@ def newton_shrink(
     if fault[e] != 0:
         return
     largest = F0
-    for p in range(chain_info[e].count):
-        if ch_free[e, p] == 1:
+    for p in range(ch.info[e].count):
+        if ch.free[e, p] == 1:
             largest = wp.max(largest, wp.length(pair_component(cr_rhs, e, p)))
     s = F1
     if largest > max_step:
@@ -345,24 +298,19 @@ def newton_shrink(
 
 @wp.kernel
 def apply_newton_step(
-    chain_info: wp.array(dtype=ChainInfo),
+    ch: Chain,
     fault: wp.array(dtype=wp.int32),
     contact_stiffness: wp.float64,
-    ch_free: wp.array2d(dtype=wp.int32),
-    ch_gap: wp.array2d(dtype=wp.float64),
-    ch_normal: wp.array2d(dtype=wp.vec3d),
     cr_rhs: wp.array2d(dtype=vec6d),
     shrink: wp.array(dtype=wp.float64),
-    ch_x: wp.array2d(dtype=wp.vec3d),
-    ch_fn: wp.array2d(dtype=wp.float64),
 ):
     """Move each free node by its (shrunk) step; the normal force is the penalty at the new position."""
     e, p = wp.tid()
-    if fault[e] != 0 or p >= chain_info[e].count or ch_free[e, p] == 0:
+    if fault[e] != 0 or p >= ch.info[e].count or ch.free[e, p] == 0:
         return
     dx = pair_component(cr_rhs, e, p) * shrink[e]
-    ch_x[e, p] = ch_x[e, p] + dx
+    ch.x[e, p] = ch.x[e, p] + dx
     fn = F0
-    if ch_gap[e, p] < F0:
-        fn = wp.max(F0, -(ch_gap[e, p] - wp.dot(ch_normal[e, p], dx)) * contact_stiffness)
-    ch_fn[e, p] = fn
+    if ch.gap[e, p] < F0:
+        fn = wp.max(F0, -(ch.gap[e, p] - wp.dot(ch.normal[e, p], dx)) * contact_stiffness)
+    ch.fn[e, p] = fn

@@ -31,6 +31,80 @@ F1 = wp.constant(wp.float64(1.0))
 NO_REST_TURNING = wp.constant(wp.vec3d(1.0e30, 0.0, 0.0))  # "no rest turning from the last sub-step"
 
 
+# ----------------------------------------------------------------------------------------- records
+@wp.struct
+class ChainInfo:
+    """One environment's chain: the nodes the Newton solve moves, catheter run first, then wire run.
+
+    Positions are chain indices 0 .. count-1; catheter chain node k is catheter node c_start + k, wire
+    chain node c_count + k is wire node w_start + k (device-local indices).
+    """
+
+    count: wp.int32  # chain nodes in all (c_count + w_count)
+    c_start: wp.int32  # first catheter node in the chain
+    c_count: wp.int32  # catheter nodes in the chain (0 without an inserted catheter)
+    w_start: wp.int32  # first wire node in the chain
+    w_count: wp.int32  # wire nodes in the chain (those beyond the catheter tip)
+    first_free: wp.int32  # first chain position not clamped by the sheath
+    w_first_free: wp.int32  # first wire node beyond the catheter tip; those before it are slaved to the catheter
+
+
+@wp.struct
+class RodParams:
+    """The two devices' per-node parameters on the device (`kernels.rod_solver.RodModel.params`)."""
+
+    n_cath: int  # catheter nodes; guidewire nodes follow them in the flat node index
+    n_wire: int
+    node_s: wp.array(dtype=wp.float64)  # material coordinate from the proximal end, mm
+    lengths: wp.array(dtype=wp.float64)  # (2,) device lengths, mm
+    max_inserted: wp.array(dtype=wp.float64)  # (2,) most each device can be inserted, mm
+    node_lin_density: wp.array(dtype=wp.float64)  # kg/mm
+    node_radius: wp.array(dtype=wp.float32)  # outer radius, mm
+    node_EI: wp.array(dtype=wp.float64)  # bending stiffness, kg mm^3/s^2
+    node_kappa: wp.array(dtype=wp.float64)  # rest curvature, 1/mm
+    edge_GJ: wp.array(dtype=wp.float64)  # torsional stiffness, kg mm^3/s^2
+    edge_EA: wp.array(dtype=wp.float64)  # axial stiffness, kg mm/s^2
+
+
+@wp.struct
+class Chain:
+    """Per-environment chain arrays, (E, chain position) unless noted (`RodScratch.chain`)."""
+
+    info: wp.array(dtype=ChainInfo)  # (E,) which nodes form the chain
+    x: wp.array2d(dtype=wp.vec3d)  # positions being solved for, mm
+    x0: wp.array2d(dtype=wp.vec3d)  # positions at the start of the sub-step, mm
+    v0: wp.array2d(dtype=wp.vec3d)  # velocities at the start of the sub-step, mm/s
+    depth: wp.array2d(dtype=wp.float64)  # inserted depth along the device, mm
+    edge_len: wp.array2d(dtype=wp.float64)  # rest length of the edge to the next chain node, mm
+    mass: wp.array2d(dtype=wp.float64)  # lumped mass, kg
+    radius: wp.array2d(dtype=wp.float64)  # contact radius, mm
+    free: wp.array2d(dtype=wp.int32)  # 1 = a degree of freedom, 0 = clamped by the sheath
+    force0: wp.array2d(dtype=wp.float64)  # wall normal force at the start of the sub-step
+    fext: wp.array2d(dtype=wp.vec3d)  # external load, kg mm/s^2
+    gap: wp.array2d(dtype=wp.float64)  # wall clearance, mm
+    normal: wp.array2d(dtype=wp.vec3d)  # outward wall normal
+    qpos: wp.array2d(dtype=wp.vec3d)  # where the wall was queried
+    qgap: wp.array2d(dtype=wp.float64)  # the clearance there, mm
+    d1: wp.array2d(dtype=wp.vec3d)  # Bishop frame director of each edge
+    B: wp.array2d(dtype=wp.float64)  # hinge bending weight (0 = no bending)
+    dtbar: wp.array2d(dtype=wp.vec3d)  # rest turning vector of each hinge
+    fn: wp.array2d(dtype=wp.float64)  # wall normal force after the solve
+    projected: wp.array2d(dtype=wp.int32)  # 1 = moved back out of the wall this sub-step
+
+
+@wp.struct
+class NewtonParams:
+    """Scalars of one Newton sub-step: time step, contact, friction and damping settings."""
+
+    dt: wp.float64  # s
+    contact_stiffness: wp.float64  # kg/s^2
+    friction: wp.float64  # Coulomb coefficient
+    friction_speed: wp.float64  # regularisation speed, mm/s
+    velocity_damping: wp.float64  # 1/s
+    stiffness_damping: wp.float64  # Rayleigh stiffness damping, s
+    max_step: wp.float64  # largest node move per Newton step, mm
+
+
 # ----------------------------------------------------------------------------------------- helpers
 @wp.func
 def upper_bound(values: wp.array(dtype=wp.float64), lo: int, hi: int, x: wp.float64):
@@ -61,10 +135,13 @@ def upper_bound_row(values: wp.array2d(dtype=wp.float64), row: int, lo: int, hi:
 
 
 @wp.func
-def device_range(dev: int, n_cath: int, n_wire: int):
+def device_range(
+    dev: int,
+    md: RodParams,
+):
     if dev == 0:
-        return 0, n_cath
-    return n_cath, n_cath + n_wire
+        return 0, md.n_cath
+    return md.n_cath, md.n_cath + md.n_wire
 
 
 @wp.func
@@ -94,9 +171,8 @@ def transport(u: wp.vec3d, t1: wp.vec3d, t2: wp.vec3d):
 @wp.func
 def catheter_point_at_depth(
     x: wp.array2d(dtype=wp.vec3d),
-    node_s: wp.array(dtype=wp.float64),
+    md: RodParams,
     e: int,
-    n_cath: int,
     outside_c: wp.float64,
     depth: wp.float64,
     ins_point: wp.vec3d,
@@ -106,10 +182,10 @@ def catheter_point_at_depth(
     if depth <= F0:
         return axis_point(ins_point, ins_dir, depth)
     s = depth + outside_c
-    j = upper_bound(node_s, 0, n_cath, s) - 1
-    j = wp.clamp(j, 0, n_cath - 2)
-    s0 = node_s[j]
-    s1 = node_s[j + 1]
+    j = upper_bound(md.node_s, 0, md.n_cath, s) - 1
+    j = wp.clamp(j, 0, md.n_cath - 2)
+    s0 = md.node_s[j]
+    s1 = md.node_s[j + 1]
     d0 = s0 - outside_c
     d1 = s1 - outside_c
     p0 = x[e, j]
@@ -158,8 +234,7 @@ def dual_length(ch_len: wp.array2d(dtype=wp.float64), e: int, p: int, first_free
 # ----------------------------------------------------------------------------------------- kernels
 @wp.kernel
 def advance_inserted(
-    lengths: wp.array(dtype=wp.float64),
-    max_inserted: wp.array(dtype=wp.float64),
+    md: RodParams,
     trans_vel: wp.array2d(dtype=wp.float64),
     rot_vel: wp.array2d(dtype=wp.float64),
     dt: wp.float64,
@@ -174,11 +249,11 @@ def advance_inserted(
         feed_vel[e, 0] = F0
         feed_vel[e, 1] = F0
         return
-    excess = lengths[1] - lengths[0]  # how far the wire may lead the catheter before its hub enters it
+    excess = md.lengths[1] - md.lengths[0]  # how far the wire may lead the catheter before its hub enters it
     lc_old = inserted[e, 0]
     lw_old = inserted[e, 1]
-    lc = wp.clamp(lc_old + trans_vel[e, 0] * dt, F0, max_inserted[0])
-    lw_max = max_inserted[1]
+    lc = wp.clamp(lc_old + trans_vel[e, 0] * dt, F0, md.max_inserted[0])
+    lw_max = md.max_inserted[1]
     if lc > F0:
         # The catheter may not be pulled back off the wire's hub (only ever tightens a violated bound).
         if lc < lw_old - excess and lc < lc_old:
@@ -193,29 +268,9 @@ def advance_inserted(
     base_roll[e, 1] = base_roll[e, 1] + rot_vel[e, 1] * dt
 
 
-@wp.struct
-class ChainInfo:
-    """One environment's chain: the nodes the Newton solve moves, catheter run first, then wire run.
-
-    Positions are chain indices 0 .. count-1; catheter chain node k is catheter node c_start + k, wire
-    chain node c_count + k is wire node w_start + k (device-local indices).
-    """
-
-    count: wp.int32  # chain nodes in all (c_count + w_count)
-    c_start: wp.int32  # first catheter node in the chain
-    c_count: wp.int32  # catheter nodes in the chain (0 without an inserted catheter)
-    w_start: wp.int32  # first wire node in the chain
-    w_count: wp.int32  # wire nodes in the chain (those beyond the catheter tip)
-    first_free: wp.int32  # first chain position not clamped by the sheath
-    w_first_free: wp.int32  # first wire node beyond the catheter tip; those before it are slaved to the catheter
-
-
 @wp.kernel
 def plan_chain(
-    node_s: wp.array(dtype=wp.float64),
-    lengths: wp.array(dtype=wp.float64),
-    n_cath: int,
-    n_wire: int,
+    md: RodParams,
     junction_fraction: wp.float64,
     inserted: wp.array2d(dtype=wp.float64),
     chain_info: wp.array(dtype=ChainInfo),
@@ -223,30 +278,30 @@ def plan_chain(
     """Which nodes form each environment's chain (`ChainInfo`)."""
     e = wp.tid()
     lc = inserted[e, 0]
-    oc = lengths[0] - lc
-    ow = lengths[1] - inserted[e, 1]
+    oc = md.lengths[0] - lc
+    ow = md.lengths[1] - inserted[e, 1]
     c_start = 0
     c_count = 0
     first_free = 0
     if lc > F0:
-        c_first_free = upper_bound(node_s, 0, n_cath, oc)  # first node with depth > 0
+        c_first_free = upper_bound(md.node_s, 0, md.n_cath, oc)  # first node with depth > 0
         c_start = wp.max(0, c_first_free - 2)
-        c_count = n_cath - c_start
+        c_count = md.n_cath - c_start
         first_free = c_first_free - c_start
     # Guidewire nodes beyond the catheter tip (or beyond the insertion point without a catheter).
-    lo = n_cath
-    hi = n_cath + n_wire
+    lo = md.n_cath
+    hi = md.n_cath + md.n_wire
     w_first = hi
     j = hi - 1
     searching = int(1)
     while j >= lo and searching == 1:
-        depth = node_s[j] - ow
+        depth = md.node_s[j] - ow
         gap = depth
         if c_count > 0:
             gap = depth - lc
-        h = node_s[wp.min(j + 1, hi - 1)] - node_s[j]
+        h = md.node_s[wp.min(j + 1, hi - 1)] - md.node_s[j]
         if j == hi - 1:
-            h = node_s[j] - node_s[j - 1]
+            h = md.node_s[j] - md.node_s[j - 1]
         limit = F0
         if c_count > 0:
             limit = junction_fraction * h
@@ -259,7 +314,7 @@ def plan_chain(
     w_count = hi - w_first
     if c_count == 0:
         w_start = wp.max(0, w_first - lo - 2)
-        w_count = n_wire - w_start
+        w_count = md.n_wire - w_start
         first_free = (w_first - lo) - w_start
     info = ChainInfo()
     info.count = c_count + w_count
@@ -274,9 +329,7 @@ def plan_chain(
 
 @wp.kernel
 def place_kinematic_nodes(
-    node_s: wp.array(dtype=wp.float64),
-    lengths: wp.array(dtype=wp.float64),
-    n_cath: int,
+    md: RodParams,
     inserted: wp.array2d(dtype=wp.float64),
     base_roll: wp.array2d(dtype=wp.float64),
     feed_vel: wp.array2d(dtype=wp.float64),
@@ -304,10 +357,10 @@ def place_kinematic_nodes(
         return
     x_start[e, g] = x[e, g]
     dev = int(0)
-    if g >= n_cath:
+    if g >= md.n_cath:
         dev = 1
-    outside = lengths[dev] - inserted[e, dev]
-    depth = node_s[g] - outside
+    outside = md.lengths[dev] - inserted[e, dev]
+    depth = md.node_s[g] - outside
     if depth <= F0:
         x[e, g] = axis_point(ins_point[e], ins_dir[e], depth)
         v[e, g] = ins_dir[e] * feed_vel[e, dev]
@@ -317,19 +370,19 @@ def place_kinematic_nodes(
         wall_qgap[e, g] = UNKNOWN_GAP
         rest_turning[e, g] = NO_REST_TURNING
         return
-    slaved = dev == 1 and chain_info[e].c_count > 0 and (g - n_cath) < chain_info[e].w_first_free
+    slaved = dev == 1 and chain_info[e].c_count > 0 and (g - md.n_cath) < chain_info[e].w_first_free
     was_slaved = node_class[e, g] == 1
     node_class[e, g] = 2
     if slaved:
         node_class[e, g] = 1
     # A wire node leaving the catheter tip starts on the catheter's tangent line, where it really is.
     if slaved or (dev == 1 and was_slaved):
-        oc = lengths[0] - inserted[e, 0]
-        x[e, g] = catheter_point_at_depth(x, node_s, e, n_cath, oc, depth, ins_point[e], ins_dir[e])
+        oc = md.lengths[0] - inserted[e, 0]
+        x[e, g] = catheter_point_at_depth(x, md, e, oc, depth, ins_point[e], ins_dir[e])
         # Velocity of the catheter material at that depth (the wire's own sliding is along the axis).
         s = depth + oc
-        j = wp.clamp(upper_bound(node_s, 0, n_cath, s) - 1, 0, n_cath - 2)
-        a = wp.clamp((s - node_s[j]) / (node_s[j + 1] - node_s[j]), F0, F1)
+        j = wp.clamp(upper_bound(md.node_s, 0, md.n_cath, s) - 1, 0, md.n_cath - 2)
+        a = wp.clamp((s - md.node_s[j]) / (md.node_s[j + 1] - md.node_s[j]), F0, F1)
         v[e, g] = v[e, j] * (F1 - a) + v[e, j + 1] * a
         force[e, g] = wp.float32(0.0)
         wall_qgap[e, g] = UNKNOWN_GAP
@@ -338,95 +391,77 @@ def place_kinematic_nodes(
 
 @wp.kernel
 def gather_chain(
-    node_s: wp.array(dtype=wp.float64),
-    node_lin_density: wp.array(dtype=wp.float64),
-    node_radius: wp.array(dtype=wp.float32),
-    lengths: wp.array(dtype=wp.float64),
-    n_cath: int,
+    md: RodParams,
     inserted: wp.array2d(dtype=wp.float64),
-    chain_info: wp.array(dtype=ChainInfo),
+    ch: Chain,
     fault: wp.array(dtype=wp.int32),
     x: wp.array2d(dtype=wp.vec3d),
     v: wp.array2d(dtype=wp.vec3d),
     force: wp.array2d(dtype=wp.float32),
     ext_force: wp.array2d(dtype=wp.vec3d),
     x_start: wp.array2d(dtype=wp.vec3d),
-    ch_x: wp.array2d(dtype=wp.vec3d),
-    ch_x0: wp.array2d(dtype=wp.vec3d),
-    ch_v0: wp.array2d(dtype=wp.vec3d),
-    ch_depth: wp.array2d(dtype=wp.float64),
-    ch_len: wp.array2d(dtype=wp.float64),
-    ch_mass: wp.array2d(dtype=wp.float64),
-    ch_radius: wp.array2d(dtype=wp.float64),
-    ch_free: wp.array2d(dtype=wp.int32),
-    ch_force0: wp.array2d(dtype=wp.float64),
-    ch_fext: wp.array2d(dtype=wp.vec3d),
     wall_qgap: wp.array2d(dtype=wp.float64),
     wall_normal: wp.array2d(dtype=wp.vec3d),
     wall_qpos: wp.array2d(dtype=wp.vec3d),
-    ch_gap: wp.array2d(dtype=wp.float64),
-    ch_normal: wp.array2d(dtype=wp.vec3d),
-    ch_qpos: wp.array2d(dtype=wp.vec3d),
-    ch_qgap: wp.array2d(dtype=wp.float64),
 ):
     e, p = wp.tid()
-    n = chain_info[e].count
+    n = ch.info[e].count
     if p >= n or fault[e] != 0:  # frozen or faulted: its chain is not read until it is reset
         return
-    c_start = chain_info[e].c_start
-    c_count = chain_info[e].c_count
-    w_start = chain_info[e].w_start
-    g = chain_node(p, c_start, c_count, w_start, n_cath)
-    oc = lengths[0] - inserted[e, 0]
-    ow = lengths[1] - inserted[e, 1]
-    depth = node_s[g] - oc
-    if g >= n_cath:
-        depth = node_s[g] - ow
-    ch_x0[e, p] = x[e, g]
-    ch_v0[e, p] = v[e, g]
-    ch_x[e, p] = x[e, g]
-    ch_depth[e, p] = depth
-    ch_force0[e, p] = wp.float64(force[e, g])
-    ch_fext[e, p] = ext_force[e, g]
-    ch_normal[e, p] = wall_normal[e, g]
-    ch_qpos[e, p] = wall_qpos[e, g]
-    ch_qgap[e, p] = wall_qgap[e, g]
+    c_start = ch.info[e].c_start
+    c_count = ch.info[e].c_count
+    w_start = ch.info[e].w_start
+    g = chain_node(p, c_start, c_count, w_start, md.n_cath)
+    oc = md.lengths[0] - inserted[e, 0]
+    ow = md.lengths[1] - inserted[e, 1]
+    depth = md.node_s[g] - oc
+    if g >= md.n_cath:
+        depth = md.node_s[g] - ow
+    ch.x0[e, p] = x[e, g]
+    ch.v0[e, p] = v[e, g]
+    ch.x[e, p] = x[e, g]
+    ch.depth[e, p] = depth
+    ch.force0[e, p] = wp.float64(force[e, g])
+    ch.fext[e, p] = ext_force[e, g]
+    ch.normal[e, p] = wall_normal[e, g]
+    ch.qpos[e, p] = wall_qpos[e, g]
+    ch.qgap[e, p] = wall_qgap[e, g]
     if wall_qgap[e, g] == UNKNOWN_GAP:
-        ch_gap[e, p] = wp.float64(1.0e6)  # not queried since it entered the chain: no contact yet
+        ch.gap[e, p] = wp.float64(1.0e6)  # not queried since it entered the chain: no contact yet
     else:
-        ch_gap[e, p] = wall_qgap[e, g] - wp.length(x[e, g] - wall_qpos[e, g])  # 1-Lipschitz lower bound
+        ch.gap[e, p] = wall_qgap[e, g] - wp.length(x[e, g] - wall_qpos[e, g])  # 1-Lipschitz lower bound
     free = int(1)
-    if p < chain_info[e].first_free:
+    if p < ch.info[e].first_free:
         free = 0
-        ch_x0[e, p] = x_start[e, g]  # before placement: its feed is a displacement (damping, `stretch_term`)
-    ch_free[e, p] = free
+        ch.x0[e, p] = x_start[e, g]  # before placement: its feed is a displacement (damping, `stretch_term`)
+    ch.free[e, p] = free
     # Rest length to the next chain node: material spacing inside a device, depth gap at the junction.
     if p < n - 1:
-        g1 = chain_node(p + 1, c_start, c_count, w_start, n_cath)
-        if (g < n_cath) == (g1 < n_cath):
-            ch_len[e, p] = node_s[g1] - node_s[g]
+        g1 = chain_node(p + 1, c_start, c_count, w_start, md.n_cath)
+        if (g < md.n_cath) == (g1 < md.n_cath):
+            ch.edge_len[e, p] = md.node_s[g1] - md.node_s[g]
         else:
-            ch_len[e, p] = (node_s[g1] - ow) - depth
+            ch.edge_len[e, p] = (md.node_s[g1] - ow) - depth
     # Lumped mass over the node's dual cell, from every device covering it.
     lo = depth
     hi = depth
     if p > 0:
-        gm = chain_node(p - 1, c_start, c_count, w_start, n_cath)
-        dm = node_s[gm] - oc
-        if gm >= n_cath:
-            dm = node_s[gm] - ow
+        gm = chain_node(p - 1, c_start, c_count, w_start, md.n_cath)
+        dm = md.node_s[gm] - oc
+        if gm >= md.n_cath:
+            dm = md.node_s[gm] - ow
         lo = wp.float64(0.5) * (dm + depth)
     if p < n - 1:
-        g1 = chain_node(p + 1, c_start, c_count, w_start, n_cath)
-        d1 = node_s[g1] - oc
-        if g1 >= n_cath:
-            d1 = node_s[g1] - ow
+        g1 = chain_node(p + 1, c_start, c_count, w_start, md.n_cath)
+        d1 = md.node_s[g1] - oc
+        if g1 >= md.n_cath:
+            d1 = md.node_s[g1] - ow
         hi = wp.float64(0.5) * (d1 + depth)
-    density = node_lin_density[g]
-    if g < n_cath and depth <= inserted[e, 1]:
-        density = density + node_lin_density[n_cath]
-    ch_mass[e, p] = density * (hi - lo)
-    ch_radius[e, p] = wp.float64(node_radius[g])
+    density = md.node_lin_density[g]
+    if g < md.n_cath and depth <= inserted[e, 1]:
+        density = density + md.node_lin_density[md.n_cath]
+    ch.mass[e, p] = density * (hi - lo)
+    ch.radius[e, p] = wp.float64(md.node_radius[g])
 
 
 @wp.func
@@ -434,14 +469,9 @@ def coverage(
     e: int,
     p: int,
     g: int,
-    n_cath: int,
-    n_wire: int,
+    md: RodParams,
     c_count: int,
     depth: wp.float64,
-    node_s: wp.array(dtype=wp.float64),
-    node_EI: wp.array(dtype=wp.float64),
-    node_kappa: wp.array(dtype=wp.float64),
-    lengths: wp.array(dtype=wp.float64),
     inserted: wp.array2d(dtype=wp.float64),
     phi: wp.array2d(dtype=wp.float64),
     jw_from: int,
@@ -463,33 +493,33 @@ def coverage(
     pw = F0
     wnode = int(-1)
     jw = jw_from
-    if g < n_cath:
-        if g > 0 and g < n_cath - 1:
-            bc = node_EI[g]
-            kc = node_kappa[g]
+    if g < md.n_cath:
+        if g > 0 and g < md.n_cath - 1:
+            bc = md.node_EI[g]
+            kc = md.node_kappa[g]
             pc = phi[e, g]
         if depth <= inserted[e, 1]:
-            ow = lengths[1] - inserted[e, 1]
+            ow = md.lengths[1] - inserted[e, 1]
             sw = depth + ow
-            lo = n_cath
-            hi = n_cath + n_wire
+            lo = md.n_cath
+            hi = md.n_cath + md.n_wire
             jw = wp.clamp(jw_from, lo, hi - 2)
-            if node_s[jw] > sw:
+            if md.node_s[jw] > sw:
                 jw = lo
-            while jw < hi - 2 and node_s[jw + 1] <= sw:
+            while jw < hi - 2 and md.node_s[jw + 1] <= sw:
                 jw += 1
-            a = wp.clamp((sw - node_s[jw]) / (node_s[jw + 1] - node_s[jw]), F0, F1)
-            if sw < node_s[hi - 1]:
-                bw = node_EI[jw] * (F1 - a) + node_EI[jw + 1] * a
-                kw = node_kappa[jw] * (F1 - a) + node_kappa[jw + 1] * a
+            a = wp.clamp((sw - md.node_s[jw]) / (md.node_s[jw + 1] - md.node_s[jw]), F0, F1)
+            if sw < md.node_s[hi - 1]:
+                bw = md.node_EI[jw] * (F1 - a) + md.node_EI[jw + 1] * a
+                kw = md.node_kappa[jw] * (F1 - a) + md.node_kappa[jw + 1] * a
                 pw = phi[e, jw] * (F1 - a) + phi[e, jw + 1] * a
                 wnode = jw
                 if a > wp.float64(0.5):
                     wnode = jw + 1
     else:
-        if g < n_cath + n_wire - 1:
-            bw = node_EI[g]
-            kw = node_kappa[g]
+        if g < md.n_cath + md.n_wire - 1:
+            bw = md.node_EI[g]
+            kw = md.node_kappa[g]
             pw = phi[e, g]
             wnode = g
     return bc, kc, pc, bw, kw, pw, wnode, jw
@@ -524,20 +554,12 @@ def twist_coupling(
     e: int,
     p: int,
     g: int,
-    n_cath: int,
-    n_wire: int,
+    md: RodParams,
     c_count: int,
     first_free: int,
-    node_s: wp.array(dtype=wp.float64),
-    node_EI: wp.array(dtype=wp.float64),
-    node_kappa: wp.array(dtype=wp.float64),
-    lengths: wp.array(dtype=wp.float64),
     inserted: wp.array2d(dtype=wp.float64),
     phi: wp.array2d(dtype=wp.float64),
-    ch_x: wp.array2d(dtype=wp.vec3d),
-    ch_depth: wp.array2d(dtype=wp.float64),
-    ch_len: wp.array2d(dtype=wp.float64),
-    ch_d1: wp.array2d(dtype=wp.vec3d),
+    ch: Chain,
     jw_from: int,
 ):
     """Pull of the rest curvature on the roll at chain node p: (gradient drop, Hessian) of device node g
@@ -546,15 +568,13 @@ def twist_coupling(
     Returns (grad_c, hess_c, active_c, wire_node, grad_w, hess_w, active_w, jw); `tw_grad` loses grad_*
     and `tw_hess` gains hess_* (see `coverage` for wire_node and jw).
     """
-    bc, kc, pc, bw, kw, pw, wnode, jw = coverage(
-        e, p, g, n_cath, n_wire, c_count, ch_depth[e, p], node_s, node_EI, node_kappa, lengths, inserted, phi, jw_from
-    )
-    la = ch_len[e, p - 1]
-    lb = ch_len[e, p]
-    lbar = dual_length(ch_len, e, p, first_free)
-    dt_lin = (ch_x[e, p + 1] - ch_x[e, p]) / lb - (ch_x[e, p] - ch_x[e, p - 1]) / la
-    t_in = wp.normalize(ch_x[e, p] - ch_x[e, p - 1])
-    fd1 = ch_d1[e, p - 1]
+    bc, kc, pc, bw, kw, pw, wnode, jw = coverage(e, p, g, md, c_count, ch.depth[e, p], inserted, phi, jw_from)
+    la = ch.edge_len[e, p - 1]
+    lb = ch.edge_len[e, p]
+    lbar = dual_length(ch.edge_len, e, p, first_free)
+    dt_lin = (ch.x[e, p + 1] - ch.x[e, p]) / lb - (ch.x[e, p] - ch.x[e, p - 1]) / la
+    t_in = wp.normalize(ch.x[e, p] - ch.x[e, p - 1])
+    fd1 = ch.d1[e, p - 1]
     fd2 = wp.cross(t_in, fd1)
     a1 = wp.dot(dt_lin, fd1)
     a2 = wp.dot(dt_lin, fd2)
@@ -581,11 +601,7 @@ def twist_coupling(
 def twist_newton_step(
     e: int,
     dev: int,
-    n_cath: int,
-    n_wire: int,
-    node_s: wp.array(dtype=wp.float64),
-    edge_GJ: wp.array(dtype=wp.float64),
-    lengths: wp.array(dtype=wp.float64),
+    md: RodParams,
     inserted: wp.array2d(dtype=wp.float64),
     phi: wp.array2d(dtype=wp.float64),
     tw_grad: wp.array2d(dtype=wp.float64),
@@ -594,15 +610,15 @@ def twist_newton_step(
     tw_d: wp.array2d(dtype=wp.float64),
 ):
     """One projected-Newton step of one device's twist chain (tridiagonal, Thomas algorithm), in place in phi."""
-    lo, hi = device_range(dev, n_cath, n_wire)
-    outside = lengths[dev] - inserted[e, dev]
-    j0 = upper_bound(node_s, lo, hi, outside)  # first node inside the patient
+    lo, hi = device_range(dev, md)
+    outside = md.lengths[dev] - inserted[e, dev]
+    j0 = upper_bound(md.node_s, lo, hi, outside)  # first node inside the patient
     if j0 < hi and j0 > lo:
         for j in range(j0, hi):
-            k_prev = edge_GJ[j - 1] / (node_s[j] - node_s[j - 1])
+            k_prev = md.edge_GJ[j - 1] / (md.node_s[j] - md.node_s[j - 1])
             k_next = F0
             if j < hi - 1:
-                k_next = edge_GJ[j] / (node_s[j + 1] - node_s[j])
+                k_next = md.edge_GJ[j] / (md.node_s[j + 1] - md.node_s[j])
             grad = k_prev * (phi[e, j] - phi[e, j - 1]) + tw_grad[e, j]
             if j < hi - 1:
                 grad = grad - k_next * (phi[e, j + 1] - phi[e, j])
@@ -628,41 +644,31 @@ def rest_turning(
     e: int,
     p: int,
     g: int,
-    n_cath: int,
-    n_wire: int,
+    md: RodParams,
     c_start: int,
     c_count: int,
     first_free: int,
-    node_s: wp.array(dtype=wp.float64),
-    node_EI: wp.array(dtype=wp.float64),
-    node_kappa: wp.array(dtype=wp.float64),
-    lengths: wp.array(dtype=wp.float64),
     inserted: wp.array2d(dtype=wp.float64),
     phi: wp.array2d(dtype=wp.float64),
-    ch_x: wp.array2d(dtype=wp.vec3d),
-    ch_depth: wp.array2d(dtype=wp.float64),
-    ch_len: wp.array2d(dtype=wp.float64),
-    ch_d1: wp.array2d(dtype=wp.vec3d),
+    ch: Chain,
     jw_from: int,
 ):
     """Combined bending stiffness B and rest turning vector at interior chain node p (B = 0: no bending).
 
     Returns (B, dtbar, jw).
     """
-    bc, kc, pc, bw, kw, pw, wnode, jw = coverage(
-        e, p, g, n_cath, n_wire, c_count, ch_depth[e, p], node_s, node_EI, node_kappa, lengths, inserted, phi, jw_from
-    )
+    bc, kc, pc, bw, kw, pw, wnode, jw = coverage(e, p, g, md, c_count, ch.depth[e, p], inserted, phi, jw_from)
     btot = bc + bw
     if btot > F0:
         # Hinge weight: the half-cells either side act in series (sheath = rigid, catheter tip = stepped).
-        wire_ei = node_EI[n_cath + n_wire - 2]
+        wire_ei = md.node_EI[md.n_cath + md.n_wire - 2]
         lw_tip = inserted[e, 1]
-        eb_l = edge_bending_stiffness(e, p - 1, first_free, c_start, c_count, ch_depth, node_EI, wire_ei, lw_tip)
-        eb_r = edge_bending_stiffness(e, p, first_free, c_start, c_count, ch_depth, node_EI, wire_ei, lw_tip)
-        compliance = wp.float64(0.5) * ch_len[e, p - 1] / eb_l + wp.float64(0.5) * ch_len[e, p] / eb_r
-        lbar = dual_length(ch_len, e, p, first_free)
-        t_in = wp.normalize(ch_x[e, p] - ch_x[e, p - 1])
-        fd1 = ch_d1[e, p - 1]
+        eb_l = edge_bending_stiffness(e, p - 1, first_free, c_start, c_count, ch.depth, md.node_EI, wire_ei, lw_tip)
+        eb_r = edge_bending_stiffness(e, p, first_free, c_start, c_count, ch.depth, md.node_EI, wire_ei, lw_tip)
+        compliance = wp.float64(0.5) * ch.edge_len[e, p - 1] / eb_l + wp.float64(0.5) * ch.edge_len[e, p] / eb_r
+        lbar = dual_length(ch.edge_len, e, p, first_free)
+        t_in = wp.normalize(ch.x[e, p] - ch.x[e, p - 1])
+        fd1 = ch.d1[e, p - 1]
         fd2 = wp.cross(t_in, fd1)
         thc = kc * lbar
         thw = kw * lbar
@@ -674,60 +680,47 @@ def rest_turning(
 
 @wp.kernel
 def frames_and_twist(
-    node_s: wp.array(dtype=wp.float64),
-    node_EI: wp.array(dtype=wp.float64),
-    node_kappa: wp.array(dtype=wp.float64),
-    edge_GJ: wp.array(dtype=wp.float64),
-    lengths: wp.array(dtype=wp.float64),
-    n_cath: int,
-    n_wire: int,
+    md: RodParams,
     inserted: wp.array2d(dtype=wp.float64),
-    chain_info: wp.array(dtype=ChainInfo),
+    ch: Chain,
     ref_normal: wp.array(dtype=wp.vec3d),
     fault: wp.array(dtype=wp.int32),
-    ch_x: wp.array2d(dtype=wp.vec3d),
-    ch_depth: wp.array2d(dtype=wp.float64),
-    ch_len: wp.array2d(dtype=wp.float64),
     phi: wp.array2d(dtype=wp.float64),
     tw_grad: wp.array2d(dtype=wp.float64),
     tw_hess: wp.array2d(dtype=wp.float64),
     tw_c: wp.array2d(dtype=wp.float64),
     tw_d: wp.array2d(dtype=wp.float64),
-    ch_d1: wp.array2d(dtype=wp.vec3d),
-    ch_B: wp.array2d(dtype=wp.float64),
-    ch_dtbar: wp.array2d(dtype=wp.vec3d),
 ):
     """Bishop frames along the chain, one Newton step of the quasi-static twist, then rest turning vectors."""
     e = wp.tid()
     if fault[e] != 0:
         return
-    n = chain_info[e].count
-    c_start = chain_info[e].c_start
-    c_count = chain_info[e].c_count
-    w_start = chain_info[e].w_start
-    first_free = chain_info[e].first_free
-    n_tot = n_cath + n_wire
+    n = ch.info[e].count
+    c_start = ch.info[e].c_start
+    c_count = ch.info[e].c_count
+    w_start = ch.info[e].w_start
+    first_free = ch.info[e].first_free
+    n_tot = md.n_cath + md.n_wire
     # Space-parallel (Bishop) frame of every chain edge, transported from the sheath.
-    t_prev = wp.normalize(ch_x[e, 1] - ch_x[e, 0])
+    t_prev = wp.normalize(ch.x[e, 1] - ch.x[e, 0])
     d1 = ref_normal[e]
     d1 = wp.normalize(d1 - t_prev * wp.dot(d1, t_prev))
-    ch_d1[e, 0] = d1
+    ch.d1[e, 0] = d1
     for p in range(1, n - 1):
-        t = wp.normalize(ch_x[e, p + 1] - ch_x[e, p])
+        t = wp.normalize(ch.x[e, p + 1] - ch.x[e, p])
         d1 = transport(d1, t_prev, t)
-        ch_d1[e, p] = d1
+        ch.d1[e, p] = d1
         t_prev = t
     for g in range(n_tot):
         tw_grad[e, g] = F0
         tw_hess[e, g] = F0
     # Twist coupling: the rest curvature of a device pulls its roll toward the current bending plane.
-    jw = n_cath
+    jw = md.n_cath
     for p in range(1, n - 1):
-        g = chain_node(p, c_start, c_count, w_start, n_cath)
+        g = chain_node(p, c_start, c_count, w_start, md.n_cath)
         grad_c, hess_c, active_c, wnode, grad_w, hess_w, active_w, jw = twist_coupling(
-            e, p, g, n_cath, n_wire, c_count, first_free, node_s, node_EI, node_kappa, lengths, inserted, phi,
-            ch_x, ch_depth, ch_len, ch_d1, jw,
-        )  # fmt: skip
+            e, p, g, md, c_count, first_free, inserted, phi, ch, jw
+        )
         if active_c == 1:
             tw_grad[e, g] = tw_grad[e, g] - grad_c
             tw_hess[e, g] = tw_hess[e, g] + hess_c
@@ -735,44 +728,36 @@ def frames_and_twist(
             tw_grad[e, wnode] = tw_grad[e, wnode] - grad_w
             tw_hess[e, wnode] = tw_hess[e, wnode] + hess_w
     for dev in range(2):
-        twist_newton_step(
-            e, dev, n_cath, n_wire, node_s, edge_GJ, lengths, inserted, phi, tw_grad, tw_hess, tw_c, tw_d
-        )  # fmt: skip
+        twist_newton_step(e, dev, md, inserted, phi, tw_grad, tw_hess, tw_c, tw_d)
     # Combined stiffness and rest turning vector at every interior chain node.
     for p in range(n):
-        ch_B[e, p] = F0
-        ch_dtbar[e, p] = wp.vec3d(F0, F0, F0)
-    jw = n_cath
+        ch.B[e, p] = F0
+        ch.dtbar[e, p] = wp.vec3d(F0, F0, F0)
+    jw = md.n_cath
     for p in range(1, n - 1):
-        g = chain_node(p, c_start, c_count, w_start, n_cath)
-        b, dtbar, jw = rest_turning(
-            e, p, g, n_cath, n_wire, c_start, c_count, first_free, node_s, node_EI, node_kappa, lengths, inserted,
-            phi, ch_x, ch_depth, ch_len, ch_d1, jw,
-        )  # fmt: skip
+        g = chain_node(p, c_start, c_count, w_start, md.n_cath)
+        b, dtbar, jw = rest_turning(e, p, g, md, c_start, c_count, first_free, inserted, phi, ch, jw)
         if b > F0:
-            ch_B[e, p] = b
-            ch_dtbar[e, p] = dtbar
+            ch.B[e, p] = b
+            ch.dtbar[e, p] = dtbar
 
 
 @wp.func
 def unload_gradient(
-    ch_fext: wp.array2d(dtype=wp.vec3d), ch_free: wp.array2d(dtype=wp.int32), e: int, m: int, grad: wp.vec3d
+    ch: Chain,
+    e: int,
+    m: int,
+    grad: wp.vec3d,
 ):
     """Add the load -grad to free chain node m (nodes below 0 or clamped take none)."""
-    if m >= 0 and ch_free[e, m] == 1:
-        ch_fext[e, m] = ch_fext[e, m] - grad
+    if m >= 0 and ch.free[e, m] == 1:
+        ch.fext[e, m] = ch.fext[e, m] - grad
 
 
 @wp.kernel
 def holonomy_forces(
-    chain_info: wp.array(dtype=ChainInfo),
+    ch: Chain,
     fault: wp.array(dtype=wp.int32),
-    ch_x: wp.array2d(dtype=wp.vec3d),
-    ch_len: wp.array2d(dtype=wp.float64),
-    ch_free: wp.array2d(dtype=wp.int32),
-    ch_B: wp.array2d(dtype=wp.float64),
-    ch_dtbar: wp.array2d(dtype=wp.vec3d),
-    ch_fext: wp.array2d(dtype=wp.vec3d),
 ):
     """The bending forces the lagged rest turning vectors leave out, added to each node's load.
 
@@ -796,7 +781,7 @@ def holonomy_forces(
     e = wp.tid()
     if fault[e] != 0:
         return
-    n = chain_info[e].count
+    n = ch.info[e].count
     suffix = F0  # T_j: sum of tau_p over the hinges p > j
     # Hinge p loads nodes p - 1, p and p + 1, so walking tip first, node p + 1 is complete after
     # hinge p: two nodes' gradients wait in registers and each node's load is written once.
@@ -805,8 +790,8 @@ def holonomy_forces(
     for pp in range(n - 2):
         p = n - 2 - pp  # hinges n - 2 ... 1, tip first
         grad_prev = wp.vec3d()  # node p - 1
-        e_in = ch_x[e, p] - ch_x[e, p - 1]
-        e_out = ch_x[e, p + 1] - ch_x[e, p]
+        e_in = ch.x[e, p] - ch.x[e, p - 1]
+        e_out = ch.x[e, p + 1] - ch.x[e, p]
         la = wp.length(e_in)
         if suffix != F0:
             lb = wp.length(e_out)
@@ -816,32 +801,30 @@ def holonomy_forces(
             grad_prev = grad_prev + g_prev
             grad_next = grad_next + g_next
             grad_here = grad_here - (g_prev + g_next)
-        b = ch_B[e, p]
+        b = ch.B[e, p]
         if b > F0:
-            rho = ch_dtbar[e, p]
+            rho = ch.dtbar[e, p]
             u = e_in / la
-            r = e_out / ch_len[e, p] - e_in / ch_len[e, p - 1] - rho
+            r = e_out / ch.edge_len[e, p] - e_in / ch.edge_len[e, p - 1] - rho
             ur = wp.dot(u, r)
             urho = wp.dot(u, rho)
             g_loc = ((r - u * ur) * urho - (rho - u * urho) * ur) * (-b / la)
             grad_here = grad_here + g_loc
             grad_prev = grad_prev - g_loc
             suffix = suffix - b * wp.dot(r, wp.cross(u, rho))
-        unload_gradient(ch_fext, ch_free, e, p + 1, grad_next)
+        unload_gradient(ch, e, p + 1, grad_next)
         grad_next = grad_here
         grad_here = grad_prev
-    unload_gradient(ch_fext, ch_free, e, 1, grad_next)
-    unload_gradient(ch_fext, ch_free, e, 0, grad_here)
+    unload_gradient(ch, e, 1, grad_next)
+    unload_gradient(ch, e, 0, grad_here)
 
 
 @wp.kernel
 def fold_rest_turning_rate(
-    chain_info: wp.array(dtype=ChainInfo),
+    ch: Chain,
     fault: wp.array(dtype=wp.int32),
     n_cath: int,
     damping: wp.float64,
-    ch_B: wp.array2d(dtype=wp.float64),
-    ch_dtbar: wp.array2d(dtype=wp.vec3d),
     rest_turning: wp.array2d(dtype=wp.vec3d),
 ):
     """Corotational bending damping (`RodSolverConfig.corotational_damping`): damp deformation only.
@@ -853,17 +836,17 @@ def fold_rest_turning_rate(
     rho + damping (rho - rho_prev). Runs after `holonomy_forces`, which needs the elastic rho.
     """
     e, p = wp.tid()
-    if fault[e] != 0 or p < 1 or p >= chain_info[e].count - 1:
+    if fault[e] != 0 or p < 1 or p >= ch.info[e].count - 1:
         return
-    g = chain_node(p, chain_info[e].c_start, chain_info[e].c_count, chain_info[e].w_start, n_cath)
-    if ch_B[e, p] <= F0:
+    g = chain_node(p, ch.info[e].c_start, ch.info[e].c_count, ch.info[e].w_start, n_cath)
+    if ch.B[e, p] <= F0:
         rest_turning[e, g] = NO_REST_TURNING
         return
-    now = ch_dtbar[e, p]
+    now = ch.dtbar[e, p]
     before = rest_turning[e, g]
     rest_turning[e, g] = now
     if before[0] != NO_REST_TURNING[0] and damping > F0:
-        ch_dtbar[e, p] = now + (now - before) * damping
+        ch.dtbar[e, p] = now + (now - before) * damping
 
 
 @wp.func
@@ -934,41 +917,30 @@ def right_lower_t_solve(b: wp.mat33d, m: wp.mat33d):
 def node_term(
     e: int,
     p: int,
-    dt: wp.float64,
-    contact_stiffness: wp.float64,
-    friction: wp.float64,
-    friction_speed: wp.float64,
-    velocity_damping: wp.float64,
-    ch_x: wp.array2d(dtype=wp.vec3d),
-    ch_x0: wp.array2d(dtype=wp.vec3d),
-    ch_v0: wp.array2d(dtype=wp.vec3d),
-    ch_mass: wp.array2d(dtype=wp.float64),
-    ch_gap: wp.array2d(dtype=wp.float64),
-    ch_normal: wp.array2d(dtype=wp.vec3d),
-    ch_force0: wp.array2d(dtype=wp.float64),
-    ch_fext: wp.array2d(dtype=wp.vec3d),
+    sp: NewtonParams,
+    ch: Chain,
 ):
-    """Gradient and Hessian of a free chain node's own terms: inertia, external load, wall contact, friction."""
+    """Gradient and Hessian of a free chain node's own terms: inertia, external load, wall contact, sp.friction."""
     eye = wp.identity(n=3, dtype=wp.float64)
-    inv_dt = F1 / dt
+    inv_dt = F1 / sp.dt
     inv_dt2 = inv_dt * inv_dt
-    damp = F1 / (F1 + velocity_damping * dt)
-    mass = ch_mass[e, p]
-    x_hat = ch_x0[e, p] + ch_v0[e, p] * (dt * damp)
-    grad = (ch_x[e, p] - x_hat) * (mass * inv_dt2) - ch_fext[e, p]
+    damp = F1 / (F1 + sp.velocity_damping * sp.dt)
+    mass = ch.mass[e, p]
+    x_hat = ch.x0[e, p] + ch.v0[e, p] * (sp.dt * damp)
+    grad = (ch.x[e, p] - x_hat) * (mass * inv_dt2) - ch.fext[e, p]
     hess = eye * (mass * inv_dt2)
-    gap = ch_gap[e, p]
-    nrm = ch_normal[e, p]
+    gap = ch.gap[e, p]
+    nrm = ch.normal[e, p]
     if gap < F0:
-        grad = grad - nrm * (contact_stiffness * gap)
-        hess = hess + wp.outer(nrm, nrm) * contact_stiffness
-    if ch_force0[e, p] > F0 and friction > F0:
-        # Coulomb friction as implicit viscous drag with the lagged slip speed: it only ever
+        grad = grad - nrm * (sp.contact_stiffness * gap)
+        hess = hess + wp.outer(nrm, nrm) * sp.contact_stiffness
+    if ch.force0[e, p] > F0 and sp.friction > F0:
+        # Coulomb sp.friction as implicit viscous drag with the lagged slip speed: it only ever
         # opposes the new slip (no reversal chatter) and equals mu N while sliding steadily.
         proj = eye - wp.outer(nrm, nrm)
-        speed = wp.length(proj * ch_v0[e, p])
-        c_fric = friction * ch_force0[e, p] / wp.max(speed, friction_speed)
-        grad = grad + proj * (ch_x[e, p] - ch_x0[e, p]) * (c_fric * inv_dt)
+        speed = wp.length(proj * ch.v0[e, p])
+        c_fric = sp.friction * ch.force0[e, p] / wp.max(speed, sp.friction_speed)
+        grad = grad + proj * (ch.x[e, p] - ch.x0[e, p]) * (c_fric * inv_dt)
         hess = hess + proj * (c_fric * inv_dt)
     return grad, hess
 
@@ -980,11 +952,8 @@ def stretch_term(
     c_start: int,
     c_count: int,
     w_start: int,
-    n_cath: int,
-    edge_EA: wp.array(dtype=wp.float64),
-    ch_len: wp.array2d(dtype=wp.float64),
-    ch_x: wp.array2d(dtype=wp.vec3d),
-    ch_x0: wp.array2d(dtype=wp.vec3d),
+    md: RodParams,
+    ch: Chain,
     damping: wp.float64,
 ):
     """Force on node p and stiffness (projected spring Hessian: never indefinite) of chain edge p -> p + 1.
@@ -994,19 +963,19 @@ def stretch_term(
     the stiffness the factor (1 + damping). Zero leaves both unchanged, bit for bit.
     """
     eye = wp.identity(n=3, dtype=wp.float64)
-    g = chain_node(p + 1, c_start, c_count, w_start, n_cath)
-    ea = edge_EA[g - 1]
-    if g == n_cath + w_start and c_count > 0:
-        ea = edge_EA[n_cath]  # junction segment belongs to the guidewire
-    rest = ch_len[e, p]
+    g = chain_node(p + 1, c_start, c_count, w_start, md.n_cath)
+    ea = md.edge_EA[g - 1]
+    if g == md.n_cath + w_start and c_count > 0:
+        ea = md.edge_EA[md.n_cath]  # junction segment belongs to the guidewire
+    rest = ch.edge_len[e, p]
     k_axial = ea / rest
-    d = ch_x[e, p + 1] - ch_x[e, p]
+    d = ch.x[e, p + 1] - ch.x[e, p]
     ln = wp.max(wp.length(d), wp.float64(1e-9))
     t = d / ln
     f = t * (k_axial * (ln - rest))
     tt = wp.outer(t, t)
     kmat = (tt + (eye - tt) * wp.max(F0, F1 - rest / ln)) * k_axial
-    rel = (ch_x[e, p] - ch_x0[e, p]) - (ch_x[e, p + 1] - ch_x0[e, p + 1])
+    rel = (ch.x[e, p] - ch.x0[e, p]) - (ch.x[e, p + 1] - ch.x0[e, p + 1])
     return f - kmat * rel * damping, kmat * (F1 + damping)
 
 
@@ -1014,10 +983,7 @@ def stretch_term(
 def bending_residual(
     e: int,
     p: int,
-    ch_len: wp.array2d(dtype=wp.float64),
-    ch_x: wp.array2d(dtype=wp.vec3d),
-    ch_dtbar: wp.array2d(dtype=wp.vec3d),
-    ch_x0: wp.array2d(dtype=wp.vec3d),
+    ch: Chain,
     damping: wp.float64,
 ):
     """Turning-vector residual at hinge p and its coefficients on nodes p - 1, p, p + 1 (energy (B/2)|res|^2).
@@ -1026,60 +992,40 @@ def bending_residual(
     displacement): the gradient of the Rayleigh dissipation potential, as in `stretch_term`. The
     caller scales the hinge's Hessian by (1 + damping).
     """
-    ia = F1 / ch_len[e, p - 1]
-    ib = F1 / ch_len[e, p]
-    res = (ch_x[e, p + 1] - ch_x[e, p]) * ib - (ch_x[e, p] - ch_x[e, p - 1]) * ia - ch_dtbar[e, p]
-    d_prev = ch_x[e, p - 1] - ch_x0[e, p - 1]
-    d_mid = ch_x[e, p] - ch_x0[e, p]
-    d_next = ch_x[e, p + 1] - ch_x0[e, p + 1]
+    ia = F1 / ch.edge_len[e, p - 1]
+    ib = F1 / ch.edge_len[e, p]
+    res = (ch.x[e, p + 1] - ch.x[e, p]) * ib - (ch.x[e, p] - ch.x[e, p - 1]) * ia - ch.dtbar[e, p]
+    d_prev = ch.x[e, p - 1] - ch.x0[e, p - 1]
+    d_mid = ch.x[e, p] - ch.x0[e, p]
+    d_next = ch.x[e, p + 1] - ch.x0[e, p + 1]
     turning = (d_next - d_mid) * ib - (d_mid - d_prev) * ia
     return res + turning * damping, wp.vec3d(ia, -(ia + ib), ib)
 
 
 @wp.kernel
 def assemble_and_solve(
-    chain_info: wp.array(dtype=ChainInfo),
+    ch: Chain,
     fault: wp.array(dtype=wp.int32),
-    dt: wp.float64,
-    contact_stiffness: wp.float64,
-    friction: wp.float64,
-    friction_speed: wp.float64,
-    velocity_damping: wp.float64,
-    stiffness_damping: wp.float64,
-    max_step: wp.float64,
-    edge_EA: wp.array(dtype=wp.float64),
-    n_cath: int,
-    ch_x: wp.array2d(dtype=wp.vec3d),
-    ch_x0: wp.array2d(dtype=wp.vec3d),
-    ch_v0: wp.array2d(dtype=wp.vec3d),
-    ch_len: wp.array2d(dtype=wp.float64),
-    ch_mass: wp.array2d(dtype=wp.float64),
-    ch_free: wp.array2d(dtype=wp.int32),
-    ch_B: wp.array2d(dtype=wp.float64),
-    ch_dtbar: wp.array2d(dtype=wp.vec3d),
-    ch_gap: wp.array2d(dtype=wp.float64),
-    ch_normal: wp.array2d(dtype=wp.vec3d),
-    ch_force0: wp.array2d(dtype=wp.float64),
-    ch_fext: wp.array2d(dtype=wp.vec3d),
+    sp: NewtonParams,
+    md: RodParams,
     diag: wp.array2d(dtype=wp.mat33d),
     sub1: wp.array2d(dtype=wp.mat33d),
     sub2: wp.array2d(dtype=wp.mat33d),
     rhs: wp.array2d(dtype=wp.vec3d),
-    ch_fn: wp.array2d(dtype=wp.float64),
 ):
     """One Newton step of the backward-Euler incremental potential, solved by block-banded Cholesky.
 
-    `stiffness_damping` is the Rayleigh coefficient beta (s) of the elastic forces (SOFA's
-    rayleighStiffness); the mass-proportional part is `velocity_damping`.
+    `sp.stiffness_damping` is the Rayleigh coefficient beta (s) of the elastic forces (SOFA's
+    rayleighStiffness); the mass-proportional part is `sp.velocity_damping`.
     """
     e = wp.tid()
     if fault[e] != 0:
         return
-    damping = stiffness_damping / dt
-    n = chain_info[e].count
-    c_start = chain_info[e].c_start
-    c_count = chain_info[e].c_count
-    w_start = chain_info[e].w_start
+    damping = sp.stiffness_damping / sp.dt
+    n = ch.info[e].count
+    c_start = ch.info[e].c_start
+    c_count = ch.info[e].c_count
+    w_start = ch.info[e].w_start
     eye = wp.identity(n=3, dtype=wp.float64)
     zero3 = wp.mat33d()
     for p in range(n):
@@ -1087,20 +1033,17 @@ def assemble_and_solve(
         diag[p, e] = zero3
         sub1[p, e] = zero3
         sub2[p, e] = zero3
-    # Inertia, external load, wall contact and friction (node terms).
+    # Inertia, external load, wall contact and sp.friction (node terms).
     for p in range(n):
-        if ch_free[e, p] == 1:
-            grad, hess = node_term(
-                e, p, dt, contact_stiffness, friction, friction_speed, velocity_damping,
-                ch_x, ch_x0, ch_v0, ch_mass, ch_gap, ch_normal, ch_force0, ch_fext,
-            )  # fmt: skip
+        if ch.free[e, p] == 1:
+            grad, hess = node_term(e, p, sp, ch)
             add_rhs(rhs, e, p, -grad)
             add_block(diag, sub1, sub2, e, p, p, hess)
     # Stretch springs along the chain (projected spring Hessian: never indefinite).
     for p in range(n - 1):
-        f, kmat = stretch_term(e, p, c_start, c_count, w_start, n_cath, edge_EA, ch_len, ch_x, ch_x0, damping)
-        fa = ch_free[e, p] == 1
-        fb = ch_free[e, p + 1] == 1
+        f, kmat = stretch_term(e, p, c_start, c_count, w_start, md, ch, damping)
+        fa = ch.free[e, p] == 1
+        fb = ch.free[e, p + 1] == 1
         if fa:
             add_rhs(rhs, e, p, f)
             add_block(diag, sub1, sub2, e, p, p, kmat)
@@ -1111,21 +1054,21 @@ def assemble_and_solve(
             add_block(diag, sub1, sub2, e, p + 1, p, -kmat)
     # Bending: quadratic in positions with a lagged rest turning vector (constant Hessian).
     for p in range(1, n - 1):
-        w = ch_B[e, p]
+        w = ch.B[e, p]
         if w > F0:
-            res, coef = bending_residual(e, p, ch_len, ch_x, ch_dtbar, ch_x0, damping)
+            res, coef = bending_residual(e, p, ch, damping)
             w_hess = w * (F1 + damping)
             for a in range(3):
                 na = p - 1 + a
-                if ch_free[e, na] == 1:
+                if ch.free[e, na] == 1:
                     add_rhs(rhs, e, na, -res * (w * coef[a]))
                     for b in range(a + 1):
                         nb = p - 1 + b
-                        if ch_free[e, nb] == 1:
+                        if ch.free[e, nb] == 1:
                             add_block(diag, sub1, sub2, e, na, nb, eye * (w_hess * coef[a] * coef[b]))
     # Clamped chain nodes: identity rows, zero increment (no other block touches them).
     for p in range(n):
-        if ch_free[e, p] == 0:
+        if ch.free[e, p] == 0:
             diag[p, e] = eye
             rhs[p, e] = wp.vec3d()
     # In-place block Cholesky of the block-pentadiagonal system (bending couples node p with
@@ -1169,79 +1112,70 @@ def assemble_and_solve(
         rhs[p, e] = x
         x_next2 = x_next
         x_next = x
-    # Trust region: no node moves more than max_step per Newton step, so contacts are met before
+    # Trust region: no node moves more than sp.max_step per Newton step, so contacts are met before
     # a node can jump through a wall (the step is scaled as a whole, keeping its direction).
     largest = F0
     for p in range(n):
-        if ch_free[e, p] == 1:
+        if ch.free[e, p] == 1:
             largest = wp.max(largest, wp.length(rhs[p, e]))
     shrink = F1
-    if largest > max_step:
-        shrink = max_step / largest
+    if largest > sp.max_step:
+        shrink = sp.max_step / largest
     for p in range(n):
-        if ch_free[e, p] == 1:
+        if ch.free[e, p] == 1:
             dx = rhs[p, e] * shrink
-            ch_x[e, p] = ch_x[e, p] + dx
+            ch.x[e, p] = ch.x[e, p] + dx
             # Normal force the solve applied: penalty on the linearised clearance at the new position.
             fn = F0
-            if ch_gap[e, p] < F0:
-                fn = wp.max(F0, -(ch_gap[e, p] - wp.dot(ch_normal[e, p], dx)) * contact_stiffness)
-            ch_fn[e, p] = fn
+            if ch.gap[e, p] < F0:
+                fn = wp.max(F0, -(ch.gap[e, p] - wp.dot(ch.normal[e, p], dx)) * sp.contact_stiffness)
+            ch.fn[e, p] = fn
 
 
 @wp.kernel
 def finish_substep(
-    chain_info: wp.array(dtype=ChainInfo),
+    ch: Chain,
     n_cath: int,
     dt: wp.float64,
     max_penetration: wp.float64,
     max_speed: wp.float64,
-    ch_fn: wp.array2d(dtype=wp.float64),
-    ch_x: wp.array2d(dtype=wp.vec3d),
-    ch_x0: wp.array2d(dtype=wp.vec3d),
-    ch_free: wp.array2d(dtype=wp.int32),
-    ch_gap: wp.array2d(dtype=wp.float64),
-    ch_normal: wp.array2d(dtype=wp.vec3d),
     fault: wp.array(dtype=wp.int32),
     x: wp.array2d(dtype=wp.vec3d),
     v: wp.array2d(dtype=wp.vec3d),
     force: wp.array2d(dtype=wp.float32),
-    ch_projected: wp.array2d(dtype=wp.int32),
-    ch_qpos: wp.array2d(dtype=wp.vec3d),
-    ch_qgap: wp.array2d(dtype=wp.float64),
     wall_qgap: wp.array2d(dtype=wp.float64),
     wall_normal: wp.array2d(dtype=wp.vec3d),
     wall_qpos: wp.array2d(dtype=wp.vec3d),
 ):
     """Projection of excess penetration, velocities, contact forces and fault flags.
 
-    `ch_gap`/`ch_normal` must have been re-queried at the solved positions.
+    `ch.gap`/`ch.normal` must have been re-queried at the solved positions.
     """
     e, p = wp.tid()
-    if p >= chain_info[e].count or ch_free[e, p] == 0 or fault[e] != 0:
+    if p >= ch.info[e].count or ch.free[e, p] == 0 or fault[e] != 0:
         return
-    g = chain_node(p, chain_info[e].c_start, chain_info[e].c_count, chain_info[e].w_start, n_cath)
-    q = ch_x[e, p]
-    gap = ch_gap[e, p]
-    ch_projected[e, p] = 0
+    g = chain_node(p, ch.info[e].c_start, ch.info[e].c_count, ch.info[e].w_start, n_cath)
+    q = ch.x[e, p]
+    gap = ch.gap[e, p]
+    ch.projected[e, p] = 0
     if gap < -max_penetration:
         # Only the excess is removed: a resting contact keeps its small penalty depth, so it stays
         # active (and its normal force consistent) at the next linearisation.
-        q = q + ch_normal[e, p] * (gap + max_penetration)
-        ch_projected[e, p] = 1
-    vel = (q - ch_x0[e, p]) / dt
+        q = q + ch.normal[e, p] * (gap + max_penetration)
+        ch.projected[e, p] = 1
+    vel = (q - ch.x0[e, p]) / dt
     speed = wp.length(vel)
-    lost = gap < F0 and wp.length(ch_normal[e, p]) < wp.float64(0.5)  # outside every wall's reach
+    lost = gap < F0 and wp.length(ch.normal[e, p]) < wp.float64(0.5)  # outside every wall's reach
     if not (speed <= max_speed) or lost:  # `not <=` catches NaN as well
         fault[e] = 1
         return
     x[e, g] = q
     v[e, g] = vel
-    force[e, g] = wp.float32(ch_fn[e, p])
-    wall_normal[e, g] = ch_normal[e, p]
-    wall_qpos[e, g] = ch_qpos[e, p]
-    wall_qgap[e, g] = ch_qgap[e, p]
-    if ch_projected[e, p] == 1:
+    force[e, g] = wp.float32(ch.fn[e, p])
+    wall_normal[e, g] = ch.normal[e, p]
+    wall_qpos[e, g] = ch.qpos[e, p]
+    wall_qgap[e, g] = ch.qgap[e, p]
+    if ch.projected[e, p] == 1:
         wall_qpos[e, g] = q
         wall_qgap[e, g] = -max_penetration
 
@@ -1264,18 +1198,18 @@ def unfreeze_unmasked(mask: wp.array(dtype=wp.int32), fault: wp.array(dtype=wp.i
 
 
 @wp.kernel
-def clear_contacts(chain_info: wp.array(dtype=ChainInfo), ch_gap: wp.array2d(dtype=wp.float64)):
+def clear_contacts(
+    ch: Chain,
+):
     """No walls: every node is free of contact (used for reference beam cases)."""
     e, p = wp.tid()
-    if p < chain_info[e].count:
-        ch_gap[e, p] = wp.float64(1.0e6)
+    if p < ch.info[e].count:
+        ch.gap[e, p] = wp.float64(1.0e6)
 
 
 @wp.kernel
 def place_along_route(
-    node_s: wp.array(dtype=wp.float64),
-    lengths: wp.array(dtype=wp.float64),
-    n_cath: int,
+    md: RodParams,
     env_ids: wp.array(dtype=wp.int32),
     route: wp.array2d(dtype=wp.vec3d),
     route_arc: wp.array2d(dtype=wp.float64),
@@ -1294,9 +1228,9 @@ def place_along_route(
     r, g = wp.tid()
     e = env_ids[r]
     dev = int(0)
-    if g >= n_cath:
+    if g >= md.n_cath:
         dev = 1
-    depth = node_s[g] - (lengths[dev] - inserted[e, dev])
+    depth = md.node_s[g] - (md.lengths[dev] - inserted[e, dev])
     v[e, g] = wp.vec3d(F0, F0, F0)
     phi[e, g] = F0
     force[e, g] = wp.float32(0.0)
@@ -1314,18 +1248,11 @@ def place_along_route(
 @wp.kernel
 def query_walls(
     field: SdfField,
-    chain_info: wp.array(dtype=ChainInfo),
+    ch: Chain,
     fault: wp.array(dtype=wp.int32),
     patient: wp.array(dtype=wp.int32),
     scale: wp.array2d(dtype=wp.float32),
     skip_margin: wp.float64,
-    ch_x: wp.array2d(dtype=wp.vec3d),
-    ch_free: wp.array2d(dtype=wp.int32),
-    ch_radius: wp.array2d(dtype=wp.float64),
-    ch_gap: wp.array2d(dtype=wp.float64),
-    ch_normal: wp.array2d(dtype=wp.vec3d),
-    ch_qpos: wp.array2d(dtype=wp.vec3d),
-    ch_qgap: wp.array2d(dtype=wp.float64),
 ):
     """Wall clearance (SDF distance minus device radius; < 0 = penetrating) and outward normal per free node.
 
@@ -1334,40 +1261,36 @@ def query_walls(
     touch a wall and is not queried again (most of a device sits far from the aortic wall).
     """
     e, p = wp.tid()
-    if p >= chain_info[e].count or fault[e] != 0:
+    if p >= ch.info[e].count or fault[e] != 0:
         return
-    if ch_free[e, p] == 0:
-        ch_gap[e, p] = wp.float64(1.0e6)
+    if ch.free[e, p] == 0:
+        ch.gap[e, p] = wp.float64(1.0e6)
         return
-    q = ch_x[e, p]
-    bound = ch_qgap[e, p] - wp.length(q - ch_qpos[e, p])
+    q = ch.x[e, p]
+    bound = ch.qgap[e, p] - wp.length(q - ch.qpos[e, p])
     if bound > skip_margin:
-        ch_gap[e, p] = bound
+        ch.gap[e, p] = bound
         return
     r = sdf_eval(
         field, patient[e], scale[e, 0], scale[e, 1], wp.vec3(wp.float32(q[0]), wp.float32(q[1]), wp.float32(q[2]))
     )
-    gap = -wp.float64(r[3]) - ch_radius[e, p]
-    ch_gap[e, p] = gap
-    ch_normal[e, p] = wp.vec3d(wp.float64(r[0]), wp.float64(r[1]), wp.float64(r[2]))
-    ch_qpos[e, p] = q
-    ch_qgap[e, p] = gap
+    gap = -wp.float64(r[3]) - ch.radius[e, p]
+    ch.gap[e, p] = gap
+    ch.normal[e, p] = wp.vec3d(wp.float64(r[0]), wp.float64(r[1]), wp.float64(r[2]))
+    ch.qpos[e, p] = q
+    ch.qgap[e, p] = gap
 
 
 @wp.kernel
 def refine_projection(
     field: SdfField,
-    chain_info: wp.array(dtype=ChainInfo),
+    ch: Chain,
     n_cath: int,
     patient: wp.array(dtype=wp.int32),
     scale: wp.array2d(dtype=wp.float32),
     iterations: int,
     max_penetration: wp.float64,
     dt: wp.float64,
-    ch_free: wp.array2d(dtype=wp.int32),
-    ch_radius: wp.array2d(dtype=wp.float64),
-    ch_x0: wp.array2d(dtype=wp.vec3d),
-    ch_projected: wp.array2d(dtype=wp.int32),
     fault: wp.array(dtype=wp.int32),
     x: wp.array2d(dtype=wp.vec3d),
     v: wp.array2d(dtype=wp.vec3d),
@@ -1377,16 +1300,16 @@ def refine_projection(
     """Repeat the wall projection on the final positions: one first-order step can fall short on
     curved or blended walls, so re-query and project again until within `max_penetration`."""
     e, p = wp.tid()
-    if p >= chain_info[e].count or ch_free[e, p] == 0 or fault[e] != 0 or ch_projected[e, p] == 0:
+    if p >= ch.info[e].count or ch.free[e, p] == 0 or fault[e] != 0 or ch.projected[e, p] == 0:
         return
-    g = chain_node(p, chain_info[e].c_start, chain_info[e].c_count, chain_info[e].w_start, n_cath)
+    g = chain_node(p, ch.info[e].c_start, ch.info[e].c_count, ch.info[e].w_start, n_cath)
     q = x[e, g]
     moved = int(0)
     for _ in range(iterations):
         r = sdf_eval(
             field, patient[e], scale[e, 0], scale[e, 1], wp.vec3(wp.float32(q[0]), wp.float32(q[1]), wp.float32(q[2]))
         )
-        gap = -wp.float64(r[3]) - ch_radius[e, p]
+        gap = -wp.float64(r[3]) - ch.radius[e, p]
         # Back to exactly the allowed depth (not shallower): the result stays continuous in the input.
         if gap < -max_penetration * wp.float64(1.0 + 1.0e-6):
             q = q + wp.vec3d(wp.float64(r[0]), wp.float64(r[1]), wp.float64(r[2])) * (gap + max_penetration)
@@ -1395,6 +1318,6 @@ def refine_projection(
             break
     if moved == 1:
         x[e, g] = q
-        v[e, g] = (q - ch_x0[e, p]) / dt
+        v[e, g] = (q - ch.x0[e, p]) / dt
         wall_qpos[e, g] = q
         wall_qgap[e, g] = -max_penetration

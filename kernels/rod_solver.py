@@ -197,6 +197,9 @@ class RodModel:
         self.lengths_np = lengths
         self.max_inserted = f64(max_inserted)
         self.max_inserted_np = max_inserted
+        self.params = K.RodParams()  # the same arrays as one record for the kernels
+        for name in K.RodParams.vars:
+            setattr(self.params, name, getattr(self, name))
 
     def device_slice(self, dev: int) -> slice:
         return slice(0, self.n_cath) if dev == CATHETER else slice(self.n_cath, self.num_nodes)
@@ -273,28 +276,9 @@ class RodScratch:
     a `RodSolver` owns one, and each CPU shard of a `ShardedRodSolver` its own.
     """
 
-    chain_info: wp.array
+    chain: K.Chain  # the chain arrays (kernels.rod_kernels.Chain)
     feed_vel: wp.array
-    ch_x: wp.array
-    ch_x0: wp.array
-    ch_v0: wp.array
     x_start: wp.array
-    ch_depth: wp.array
-    ch_len: wp.array
-    ch_mass: wp.array
-    ch_radius: wp.array
-    ch_force0: wp.array
-    ch_B: wp.array
-    ch_gap: wp.array
-    ch_fn: wp.array
-    ch_free: wp.array
-    ch_projected: wp.array
-    ch_fext: wp.array
-    ch_d1: wp.array
-    ch_dtbar: wp.array
-    ch_normal: wp.array
-    ch_qpos: wp.array
-    ch_qgap: wp.array
     tw_grad: wp.array
     tw_hess: wp.array
     tw_c: wp.array
@@ -328,13 +312,13 @@ class RodScratch:
         def several(names: str, shape, dtype) -> dict[str, wp.array]:
             return {name: z(shape, dtype) for name in names.split()}
 
+        chain = K.Chain()  # every array the record declares: (E,) when one-dimensional, else (E, nodes)
+        for name, var in K.Chain.vars.items():
+            setattr(chain, name, z(e if var.type.ndim == 1 else (e, n), var.type.dtype))
         arrays = {
-            "chain_info": z(e, K.ChainInfo),
+            "chain": chain,
             "feed_vel": z((e, 2), wp.float64),
             "x_start": z((e, n), wp.vec3d),  # node positions before each sub-step's placement
-            **several("ch_x ch_x0 ch_v0 ch_fext ch_d1 ch_dtbar ch_normal ch_qpos", (e, n), wp.vec3d),
-            **several("ch_depth ch_len ch_mass ch_radius ch_force0 ch_B ch_gap ch_fn ch_qgap", (e, n), wp.float64),
-            **several("ch_free ch_projected", (e, n), wp.int32),
             **several("tw_grad tw_hess tw_c tw_d", (e, n), wp.float64),
             # The per-environment solve runs one thread per environment, so its blocks and right-hand
             # side put the environment index last: a warp's 32 threads then read and write consecutive
@@ -351,6 +335,19 @@ class RodScratch:
             arrays |= several("pf_rot pf_rot_scan", (e, n), wp.quatd) | several("pf_grad pf_wire", (e, n), wp.vec2d)
             arrays |= {"pf_active": z((e, n), wp.vec2i), "pf_wire_node": z((e, n), wp.int32)}
         return cls(**arrays)
+
+
+def newton_params(config: RodSolverConfig, dt, stiffness_damping_s: float, max_step_mm: float | None = None):
+    """The Newton step's scalars as one kernel record (`max_step_mm` overrides the config's trust region)."""
+    sp = K.NewtonParams()
+    sp.dt = wp.float64(dt)
+    sp.contact_stiffness = wp.float64(config.contact_stiffness)
+    sp.friction = wp.float64(config.friction)
+    sp.friction_speed = wp.float64(config.friction_speed_mm_s)
+    sp.velocity_damping = wp.float64(config.velocity_damping)
+    sp.stiffness_damping = wp.float64(stiffness_damping_s)
+    sp.max_step = wp.float64(config.max_node_step_mm if max_step_mm is None else max_step_mm)
+    return sp
 
 
 def make_rod_state(model: RodModel, num_envs: int) -> RodState:
@@ -487,9 +484,7 @@ class RodSolver:
                 K.place_along_route,
                 dim=(len(idx), md.num_nodes),
                 inputs=[
-                    md.node_s,
-                    md.lengths,
-                    md.n_cath,
+                    md.params,
                     wp.array(idx.astype(np.int32), dtype=wp.int32, device=dev),
                     wp.array(route, dtype=wp.vec3d, device=dev),
                     wp.array(arc, dtype=wp.float64, device=dev),
@@ -555,21 +550,19 @@ class RodSolver:
         wp.launch(
             K.plan_chain,
             dim=e,
-            inputs=[md.node_s, md.lengths, md.n_cath, md.n_wire, wp.float64(self.config.junction_fraction)],
-            outputs=[state.inserted, self.scratch.chain_info],
+            inputs=[md.params, wp.float64(self.config.junction_fraction)],
+            outputs=[state.inserted, self.scratch.chain.info],
             device=md.device,
         )
         wp.launch(
             K.place_kinematic_nodes,
             dim=(e, md.num_nodes),
             inputs=[
-                md.node_s,
-                md.lengths,
-                md.n_cath,
+                md.params,
                 state.inserted,
                 state.base_roll,
                 self.scratch.feed_vel,
-                self.scratch.chain_info,
+                self.scratch.chain.info,
                 state.fault,
                 scene.insertion_point,
                 scene.insertion_direction,
@@ -591,7 +584,7 @@ class RodSolver:
             wp.launch(
                 K.clear_contacts,
                 dim=(e, n),
-                inputs=[self.scratch.chain_info, self.scratch.ch_gap],
+                inputs=[self.scratch.chain],
                 device=self.model.device,
             )
             return
@@ -600,18 +593,11 @@ class RodSolver:
             dim=(e, n),
             inputs=[
                 scene.walls.field,
-                self.scratch.chain_info,
+                self.scratch.chain,
                 state.fault,
                 scene.patient,
                 scene.scale,
                 wp.float64(self.config.wall_skip_margin_mm),
-                self.scratch.ch_x,
-                self.scratch.ch_free,
-                self.scratch.ch_radius,
-                self.scratch.ch_gap,
-                self.scratch.ch_normal,
-                self.scratch.ch_qpos,
-                self.scratch.ch_qgap,
             ],
             device=self.model.device,
         )
@@ -633,7 +619,7 @@ class RodSolver:
         wp.launch(
             K.advance_inserted,
             dim=e,
-            inputs=[md.lengths, md.max_inserted, control.translation_mm_s, control.rotation_rad_s, dt64, state.fault],
+            inputs=[md.params, control.translation_mm_s, control.rotation_rad_s, dt64, state.fault],
             outputs=[state.inserted, state.base_roll, self.scratch.feed_vel],
             device=dev,
         )
@@ -642,13 +628,9 @@ class RodSolver:
             K.gather_chain,
             dim=(e, n),
             inputs=[
-                md.node_s,
-                md.node_lin_density,
-                md.node_radius,
-                md.lengths,
-                md.n_cath,
+                md.params,
                 state.inserted,
-                self.scratch.chain_info,
+                self.scratch.chain,
                 state.fault,
                 state.x,
                 state.v,
@@ -656,41 +638,14 @@ class RodSolver:
                 control.external_force,
                 self.scratch.x_start,
             ],
-            outputs=[
-                self.scratch.ch_x,
-                self.scratch.ch_x0,
-                self.scratch.ch_v0,
-                self.scratch.ch_depth,
-                self.scratch.ch_len,
-                self.scratch.ch_mass,
-                self.scratch.ch_radius,
-                self.scratch.ch_free,
-                self.scratch.ch_force0,
-                self.scratch.ch_fext,
-                state.wall_qgap,
-                state.wall_normal,
-                state.wall_qpos,
-                self.scratch.ch_gap,
-                self.scratch.ch_normal,
-                self.scratch.ch_qpos,
-                self.scratch.ch_qgap,
-            ],
+            outputs=[state.wall_qgap, state.wall_normal, state.wall_qpos],
             device=dev,
         )
         self._frames_and_twist(state, scene)
         wp.launch(
             K.holonomy_forces,
             dim=e,
-            inputs=[
-                self.scratch.chain_info,
-                state.fault,
-                self.scratch.ch_x,
-                self.scratch.ch_len,
-                self.scratch.ch_free,
-                self.scratch.ch_B,
-                self.scratch.ch_dtbar,
-            ],
-            outputs=[self.scratch.ch_fext],
+            inputs=[self.scratch.chain, state.fault],
             device=dev,
         )
         if cfg.corotational_damping:
@@ -698,14 +653,7 @@ class RodSolver:
             wp.launch(
                 K.fold_rest_turning_rate,
                 dim=(e, n),
-                inputs=[
-                    self.scratch.chain_info,
-                    state.fault,
-                    md.n_cath,
-                    wp.float64(beta / dt),
-                    self.scratch.ch_B,
-                    self.scratch.ch_dtbar,
-                ],
+                inputs=[self.scratch.chain, state.fault, md.n_cath, wp.float64(beta / dt)],
                 outputs=[state.rest_turning],
                 device=dev,
             )
@@ -718,24 +666,15 @@ class RodSolver:
             K.finish_substep,
             dim=(e, n),
             inputs=[
-                self.scratch.chain_info,
+                self.scratch.chain,
                 md.n_cath,
                 dt64,
                 wp.float64(cfg.max_penetration_mm),
                 wp.float64(cfg.max_speed_mm_s),
-                self.scratch.ch_fn,
-                self.scratch.ch_x,
-                self.scratch.ch_x0,
-                self.scratch.ch_free,
-                self.scratch.ch_gap,
-                self.scratch.ch_normal,
                 state.fault,
                 state.x,
                 state.v,
                 state.contact_force,
-                self.scratch.ch_projected,
-                self.scratch.ch_qpos,
-                self.scratch.ch_qgap,
                 state.wall_qgap,
                 state.wall_normal,
                 state.wall_qpos,
@@ -748,17 +687,13 @@ class RodSolver:
                 dim=(e, n),
                 inputs=[
                     scene.walls.field,
-                    self.scratch.chain_info,
+                    self.scratch.chain,
                     md.n_cath,
                     scene.patient,
                     scene.scale,
                     3,
                     wp.float64(cfg.max_penetration_mm),
                     dt64,
-                    self.scratch.ch_free,
-                    self.scratch.ch_radius,
-                    self.scratch.ch_x0,
-                    self.scratch.ch_projected,
                     state.fault,
                     state.x,
                     state.v,
@@ -776,35 +711,23 @@ class RodSolver:
                 K.frames_and_twist,
                 dim=e,
                 inputs=[
-                    md.node_s,
-                    md.node_EI,
-                    md.node_kappa,
-                    md.edge_GJ,
-                    md.lengths,
-                    md.n_cath,
-                    md.n_wire,
+                    md.params,
                     state.inserted,
-                    self.scratch.chain_info,
+                    self.scratch.chain,
                     scene.reference_normal,
                     state.fault,
-                    self.scratch.ch_x,
-                    self.scratch.ch_depth,
-                    self.scratch.ch_len,
                     state.phi,
                     self.scratch.tw_grad,
                     self.scratch.tw_hess,
                     self.scratch.tw_c,
                     self.scratch.tw_d,
-                    self.scratch.ch_d1,
-                    self.scratch.ch_B,
-                    self.scratch.ch_dtbar,
-                ],  # fmt: skip
+                ],
                 device=dev,
             )
             return
         fault = state.fault
-        hinge_inputs = [self.scratch.chain_info, fault, self.scratch.ch_x, self.scratch.pf_rot]
-        wp.launch(PF.pf_hinge_rotations, dim=(e, n), inputs=hinge_inputs, device=dev)
+        chain = self.scratch.chain
+        wp.launch(PF.pf_hinge_rotations, dim=(e, n), inputs=[chain, fault, self.scratch.pf_rot], device=dev)
         src, dst = self.scratch.pf_rot, self.scratch.pf_rot_scan
         offset = 1
         while offset < n:
@@ -814,36 +737,23 @@ class RodSolver:
         wp.launch(
             PF.pf_frames,
             dim=(e, n),
-            inputs=[self.scratch.chain_info, scene.reference_normal, fault, self.scratch.ch_x, src, self.scratch.ch_d1],
+            inputs=[chain, scene.reference_normal, fault, src],
             device=dev,
         )
-        shape = [md.node_s, md.node_EI, md.node_kappa, md.lengths, md.n_cath, md.n_wire, state.inserted]
-        chain = [
-            self.scratch.chain_info,
-            fault,
-            self.scratch.ch_x,
-            self.scratch.ch_depth,
-            self.scratch.ch_len,
-            state.phi,
-            self.scratch.ch_d1,
-        ]
+        rod = [md.params, state.inserted, chain, fault, state.phi]
         coupling = [self.scratch.pf_grad, self.scratch.pf_active, self.scratch.pf_wire_node, self.scratch.pf_wire]
-        wp.launch(PF.pf_coupling, dim=(e, n), inputs=[*shape, *chain, *coupling], device=dev)
+        wp.launch(PF.pf_coupling, dim=(e, n), inputs=[*rod, *coupling], device=dev)
         wp.launch(
             PF.pf_gather_twist,
             dim=(e, n),
-            inputs=[md.n_cath, self.scratch.chain_info, fault, *coupling, self.scratch.tw_grad, self.scratch.tw_hess],
+            inputs=[md.n_cath, chain.info, fault, *coupling, self.scratch.tw_grad, self.scratch.tw_hess],
             device=dev,
         )
         wp.launch(
             PF.pf_twist_solve,
             dim=(e, 2),
             inputs=[
-                md.node_s,
-                md.edge_GJ,
-                md.lengths,
-                md.n_cath,
-                md.n_wire,
+                md.params,
                 state.inserted,
                 fault,
                 state.phi,
@@ -851,13 +761,13 @@ class RodSolver:
                 self.scratch.tw_hess,
                 self.scratch.tw_c,
                 self.scratch.tw_d,
-            ],  # fmt: skip
+            ],
             device=dev,
         )
         wp.launch(
             PF.pf_rest_turning,
             dim=(e, n),
-            inputs=[*shape, *chain, self.scratch.ch_B, self.scratch.ch_dtbar],
+            inputs=rod,
             device=dev,
         )
 
@@ -866,38 +776,13 @@ class RodSolver:
         md, cfg, e, dev = self.model, self.config, self.num_envs, self.model.device
         if stiffness_damping_s is None:
             stiffness_damping_s = cfg.stiffness_damping_s
-        k_c = wp.float64(cfg.contact_stiffness)
-        terms = [
-            dt64,
-            k_c,
-            wp.float64(cfg.friction),
-            wp.float64(cfg.friction_speed_mm_s),
-            wp.float64(cfg.velocity_damping),
-            wp.float64(stiffness_damping_s),
-        ]
+        sp = newton_params(cfg, dt64, stiffness_damping_s)
         sc = self.scratch
-        chain = [
-            sc.ch_x, sc.ch_x0, sc.ch_v0, sc.ch_len, sc.ch_mass, sc.ch_free, sc.ch_B, sc.ch_dtbar,
-            sc.ch_gap, sc.ch_normal, sc.ch_force0, sc.ch_fext,
-        ]  # fmt: skip
         if cfg.linear_solver == "sequential":
             wp.launch(
                 K.assemble_and_solve,
                 dim=e,
-                inputs=[
-                    self.scratch.chain_info,
-                    state.fault,
-                    *terms,
-                    wp.float64(cfg.max_node_step_mm),
-                    md.edge_EA,
-                    md.n_cath,
-                    *chain,
-                    self.scratch.diag,
-                    self.scratch.sub1,
-                    self.scratch.sub2,
-                    self.scratch.rhs,
-                    self.scratch.ch_fn,
-                ],  # fmt: skip
+                inputs=[sc.chain, state.fault, sp, md.params, sc.diag, sc.sub1, sc.sub2, sc.rhs],
                 device=dev,
             )
             return
@@ -912,16 +797,7 @@ class RodSolver:
         wp.launch(
             PN.assemble_pairs,
             dim=(e, m),
-            inputs=[
-                self.scratch.chain_info,
-                state.fault,
-                *terms,
-                md.edge_EA,
-                md.n_cath,
-                *chain,
-                *cr[:2],
-                self.scratch.cr_rhs,
-            ],
+            inputs=[sc.chain, state.fault, sp, md.params, *cr[:2], sc.cr_rhs],
             device=dev,
         )
         stride = 1
@@ -934,30 +810,14 @@ class RodSolver:
         wp.launch(
             PN.newton_shrink,
             dim=e,
-            inputs=[
-                self.scratch.chain_info,
-                state.fault,
-                wp.float64(cfg.max_node_step_mm),
-                self.scratch.ch_free,
-                self.scratch.cr_rhs,
-            ],
+            inputs=[sc.chain, state.fault, sp.max_step, sc.cr_rhs],
             outputs=[self.scratch.cr_shrink],
             device=dev,
         )
         wp.launch(
             PN.apply_newton_step,
             dim=(e, self.model.num_nodes),
-            inputs=[
-                self.scratch.chain_info,
-                state.fault,
-                k_c,
-                self.scratch.ch_free,
-                self.scratch.ch_gap,
-                self.scratch.ch_normal,
-                self.scratch.cr_rhs,
-                self.scratch.cr_shrink,
-            ],  # fmt: skip
-            outputs=[self.scratch.ch_x, self.scratch.ch_fn],
+            inputs=[sc.chain, state.fault, sp.contact_stiffness, sc.cr_rhs, sc.cr_shrink],
             device=dev,
         )
 

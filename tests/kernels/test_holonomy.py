@@ -92,17 +92,16 @@ def _kernel_load(rod: _Rod, free: np.ndarray) -> np.ndarray:
     chain.count = NODES  # every other field 0: a chain of catheter nodes 0 .. NODES-1, none clamped
     rest_len = np.zeros((1, NODES))
     rest_len[0, :-1] = rod.rest
-    arrays = {
-        "chain_info": wp.array([chain], dtype=K.ChainInfo),
-        "fault": wp.zeros(1, dtype=wp.int32),
-        "ch_x": wp.array(rod.x[None], dtype=wp.vec3d),
-        "ch_len": wp.array(rest_len, dtype=wp.float64),
-        "ch_free": wp.array(free[None].astype(np.int32), dtype=wp.int32),
-        "ch_B": wp.array(rod.stiffness[None], dtype=wp.float64),
-        "ch_dtbar": wp.array(rod.rest_turning(rod.x)[None], dtype=wp.vec3d),
-    }
-    load = wp.zeros((1, NODES), dtype=wp.vec3d)
-    wp.launch(K.holonomy_forces, dim=1, inputs=list(arrays.values()), outputs=[load], device="cpu")
+    record = K.Chain()  # only what the kernel reads; it adds its load to `fext`
+    record.info = wp.array([chain], dtype=K.ChainInfo)
+    record.x = wp.array(rod.x[None], dtype=wp.vec3d)
+    record.edge_len = wp.array(rest_len, dtype=wp.float64)
+    record.free = wp.array(free[None].astype(np.int32), dtype=wp.int32)
+    record.B = wp.array(rod.stiffness[None], dtype=wp.float64)
+    record.dtbar = wp.array(rod.rest_turning(rod.x)[None], dtype=wp.vec3d)
+    record.fext = wp.zeros((1, NODES), dtype=wp.vec3d)
+    wp.launch(K.holonomy_forces, dim=1, inputs=[record, wp.zeros(1, dtype=wp.int32)], device="cpu")
+    load = record.fext
     return load.numpy()[0]
 
 

@@ -27,7 +27,7 @@ from envs.thrombonav_env import ThromboNavEnv
 from kernels import parallel_frames as PF
 from kernels import parallel_newton as PN
 from kernels import rod_kernels as K
-from kernels.rod_solver import RodSolverConfig
+from kernels.rod_solver import RodSolverConfig, newton_params
 from validation.soak import run_soak
 
 CR = "cyclic_reduction"
@@ -49,24 +49,6 @@ def _push(env: ThromboNavEnv, td, steps: int):
     return td
 
 
-def _system_inputs(solver):
-    sc = solver.scratch
-    cfg = solver.config
-    terms = [
-        wp.float64(1.0 / 75.0),
-        wp.float64(cfg.contact_stiffness),
-        wp.float64(cfg.friction),
-        wp.float64(cfg.friction_speed_mm_s),
-        wp.float64(cfg.velocity_damping),
-        wp.float64(cfg.stiffness_damping_s),
-    ]
-    chain = [
-        sc.ch_x, sc.ch_x0, sc.ch_v0, sc.ch_len, sc.ch_mass, sc.ch_free, sc.ch_B,
-        sc.ch_dtbar, sc.ch_gap, sc.ch_normal, sc.ch_force0, sc.ch_fext,
-    ]  # fmt: skip
-    return terms, chain
-
-
 def test_cyclic_reduction_solves_the_sequential_system():
     """On real contact-rich systems: CR = dense solve = sequential Cholesky, to rounding."""
     env = _env(linear_solver=CR)
@@ -74,12 +56,12 @@ def test_cyclic_reduction_solves_the_sequential_system():
     solver, fault = env.sim.solver, env.sim.state.fault
     sc = solver.scratch
     e, m = solver.num_envs, sc.cr_rhs.shape[0]
-    terms, chain = _system_inputs(solver)
     md = solver.model
+    sp = newton_params(solver.config, 1.0 / 75.0, solver.config.stiffness_damping_s)
     wp.launch(
         PN.assemble_pairs,
         dim=(e, m),
-        inputs=[sc.chain_info, fault, *terms, md.edge_EA, md.n_cath, *chain, sc.cr_diag, sc.cr_low],
+        inputs=[sc.chain, fault, sp, md.params, sc.cr_diag, sc.cr_low],
         outputs=[sc.cr_rhs],
     )
     diag, low, rhs = sc.cr_diag.numpy(), sc.cr_low.numpy(), sc.cr_rhs.numpy()
@@ -103,27 +85,14 @@ def test_cyclic_reduction_solves_the_sequential_system():
         wp.launch(PN.cr_substitute, dim=(e, m), inputs=[stride, m, fault, *cr])
         stride //= 2
     cr_x = sc.cr_rhs.numpy().transpose(1, 0, 2).reshape(e, -1)
-    no_trust_region = wp.float64(1e30)
+    no_trust_region = newton_params(solver.config, 1.0 / 75.0, solver.config.stiffness_damping_s, max_step_mm=1e30)
     wp.launch(
         K.assemble_and_solve,
         dim=e,
-        inputs=[
-            sc.chain_info,
-            fault,
-            *terms,
-            no_trust_region,
-            md.edge_EA,
-            md.n_cath,
-            *chain,
-            sc.diag,
-            sc.sub1,
-            sc.sub2,
-            sc.rhs,
-            sc.ch_fn,
-        ],  # fmt: skip
+        inputs=[sc.chain, fault, no_trust_region, md.params, sc.diag, sc.sub1, sc.sub2, sc.rhs],
     )
     seq_x = sc.rhs.numpy().transpose(1, 0, 2).reshape(e, -1)
-    n = sc.chain_info.numpy()["count"]
+    n = sc.chain.info.numpy()["count"]
     for env_i in range(e):
         ref = dense_x[env_i][: 3 * n[env_i]]
         scale = np.abs(ref).max()
@@ -145,13 +114,14 @@ def test_parallel_frames_match_the_sequential_kernel():
     solver, state, scene = env.sim.solver, env.sim.state, env.sim.scene
     sc = solver.scratch
     phi0 = state.phi.numpy().copy()
-    keys = ("ch_d1", "tw_grad", "tw_hess", "ch_B", "ch_dtbar")
+    keys = ("d1", "tw_grad", "tw_hess", "B", "dtbar")  # chain record fields or scratch arrays
     out = {}
     for mode in ("sequential", SCAN):
         state.phi.assign(phi0)
         solver.config = dataclasses.replace(solver.config, frames_solver=mode)
         solver._frames_and_twist(state, scene)
-        out[mode] = {k: getattr(sc, k).numpy().copy() for k in keys} | {"phi": state.phi.numpy().copy()}
+        arrays = {k: getattr(sc.chain if k in K.Chain.vars else sc, k) for k in keys}
+        out[mode] = {k: a.numpy().copy() for k, a in arrays.items()} | {"phi": state.phi.numpy().copy()}
     assert np.abs(out["sequential"]["phi"] - phi0).max() > 1e-3, "the twist step did nothing: the test is void"
     assert np.abs(out["sequential"]["tw_grad"]).max() > 1e-3, "no rest-curvature pull: the test is void"
     for k in (*keys, "phi"):
@@ -159,17 +129,17 @@ def test_parallel_frames_match_the_sequential_kernel():
         err = np.abs(a - b).max()
         assert err <= 1e-10 * max(1.0, np.abs(a).max()), f"{k}: parallel frames differ by {err:.3e}"
     # Given the sequential frames, the per-node coupling and its gather reproduce the sums exactly.
-    sc.ch_d1.assign(out["sequential"]["ch_d1"])
+    sc.chain.d1.assign(out["sequential"]["d1"])
     state.phi.assign(phi0)
     md, e, n = solver.model, solver.num_envs, solver.model.num_nodes
-    shape = [md.node_s, md.node_EI, md.node_kappa, md.lengths, md.n_cath, md.n_wire, state.inserted]
-    chain = [sc.chain_info, state.fault, sc.ch_x, sc.ch_depth, sc.ch_len, state.phi, sc.ch_d1]
     coupling = [sc.pf_grad, sc.pf_active, sc.pf_wire_node, sc.pf_wire]
-    wp.launch(PF.pf_coupling, dim=(e, n), inputs=[*shape, *chain, *coupling])
+    wp.launch(
+        PF.pf_coupling, dim=(e, n), inputs=[md.params, state.inserted, sc.chain, state.fault, state.phi, *coupling]
+    )
     wp.launch(
         PF.pf_gather_twist,
         dim=(e, n),
-        inputs=[md.n_cath, sc.chain_info, state.fault, *coupling] + [sc.tw_grad, sc.tw_hess],
+        inputs=[md.n_cath, sc.chain.info, state.fault, *coupling, sc.tw_grad, sc.tw_hess],
     )
     assert np.array_equal(sc.tw_grad.numpy(), out["sequential"]["tw_grad"]), "twist gradient sums differ"
     assert np.array_equal(sc.tw_hess.numpy(), out["sequential"]["tw_hess"]), "twist Hessian sums differ"
