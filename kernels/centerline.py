@@ -48,6 +48,33 @@ _BIG = wp.constant(1.0e30)
 DEFAULT_CUDA_LANES = 32
 
 
+@wp.struct
+class CenterlineTree:
+    """Centerline segments and vessel-tree links of the patients, as one record for the kernels
+    (fields as described in `CenterlineGraph`)."""
+
+    seg_start: wp.array(dtype=wp.vec3)
+    seg_end: wp.array(dtype=wp.vec3)
+    seg_radius_start: wp.array(dtype=float)
+    seg_radius_end: wp.array(dtype=float)
+    seg_vessel: wp.array(dtype=wp.int32)
+    patient_segment_offset: wp.array(dtype=wp.int32)
+    vessel_parent: wp.array(dtype=wp.int32)
+    vessel_depth: wp.array(dtype=wp.int32)
+    vessel_first_segment: wp.array(dtype=wp.int32)
+    vessel_attach_index: wp.array(dtype=wp.int32)
+    vessel_junction_gap: wp.array(dtype=wp.vec3)
+
+
+@wp.struct
+class LaneBest:
+    """Each lane's best segment of a snap's first stage, (queries * lanes,)."""
+
+    score: wp.array(dtype=float)
+    segment: wp.array(dtype=wp.int32)
+    t: wp.array(dtype=float)
+
+
 @wp.func
 def _scale_point(p: wp.vec3, scale: wp.vec2):
     """Apply the (width, height) augmentation: x and y by width, z by height."""
@@ -61,8 +88,7 @@ def _scaled_length(v: wp.vec3, scale: wp.vec2):
 
 @wp.func
 def _arc_to_point(
-    seg_start: wp.array(dtype=wp.vec3),
-    seg_end: wp.array(dtype=wp.vec3),
+    tree: CenterlineTree,
     first_segment: int,
     point_index: int,
     scale: wp.vec2,
@@ -70,7 +96,7 @@ def _arc_to_point(
     """Scaled arc length from a vessel's first point to its point `point_index`."""
     total = float(0.0)
     for k in range(first_segment, first_segment + point_index):
-        total += _scaled_length(seg_end[k] - seg_start[k], scale)
+        total += _scaled_length(tree.seg_end[k] - tree.seg_start[k], scale)
     return total
 
 
@@ -79,16 +105,13 @@ def _segment_score(
     q: wp.vec3,
     k: int,
     scale: wp.vec2,
-    seg_start: wp.array(dtype=wp.vec3),
-    seg_end: wp.array(dtype=wp.vec3),
-    seg_radius_start: wp.array(dtype=float),
-    seg_radius_end: wp.array(dtype=float),
+    tree: CenterlineTree,
 ):
     """Round-cone score |q - c| - r(t) of segment k (scaled) and the axis parameter t of c."""
-    a = _scale_point(seg_start[k], scale)
-    ab = _scale_point(seg_end[k], scale) - a
+    a = _scale_point(tree.seg_start[k], scale)
+    ab = _scale_point(tree.seg_end[k], scale) - a
     t = wp.clamp(wp.dot(q - a, ab) / wp.dot(ab, ab), 0.0, 1.0)
-    radius = (seg_radius_start[k] + t * (seg_radius_end[k] - seg_radius_start[k])) * scale[0]
+    radius = (tree.seg_radius_start[k] + t * (tree.seg_radius_end[k] - tree.seg_radius_start[k])) * scale[0]
     return wp.length(q - (a + t * ab)) - radius, t
 
 
@@ -97,13 +120,8 @@ def _finish_snap(
     query: int,
     lanes: int,
     scale: wp.vec2,
-    lane_score: wp.array(dtype=float),
-    lane_segment: wp.array(dtype=wp.int32),
-    lane_t: wp.array(dtype=float),
-    seg_start: wp.array(dtype=wp.vec3),
-    seg_end: wp.array(dtype=wp.vec3),
-    seg_vessel: wp.array(dtype=wp.int32),
-    vessel_first_segment: wp.array(dtype=wp.int32),
+    best: LaneBest,
+    tree: CenterlineTree,
 ):
     """Reduce a query's lanes to its best segment and return (vessel, scaled arc mm)."""
     best_score = float(_BIG)
@@ -111,17 +129,17 @@ def _finish_snap(
     best_t = float(0.0)
     for lane in range(lanes):
         j = query * lanes + lane
-        k = int(lane_segment[j])
+        k = int(best.segment[j])
         if k >= 0:
-            score = lane_score[j]
+            score = best.score[j]
             if score < best_score or (score == best_score and k < best_segment):
                 best_score = score
                 best_segment = k
-                best_t = lane_t[j]
-    vessel = int(seg_vessel[best_segment])
-    first = int(vessel_first_segment[vessel])
-    arc = _arc_to_point(seg_start, seg_end, first, best_segment - first, scale)
-    arc += best_t * _scaled_length(seg_end[best_segment] - seg_start[best_segment], scale)
+                best_t = best.t[j]
+    vessel = int(tree.seg_vessel[best_segment])
+    first = int(tree.vessel_first_segment[vessel])
+    arc = _arc_to_point(tree, first, best_segment - first, scale)
+    arc += best_t * _scaled_length(tree.seg_end[best_segment] - tree.seg_start[best_segment], scale)
     return vessel, arc
 
 
@@ -132,13 +150,7 @@ def _tree_path_length(
     vessel_b: int,
     arc_b: float,
     scale: wp.vec2,
-    seg_start: wp.array(dtype=wp.vec3),
-    seg_end: wp.array(dtype=wp.vec3),
-    vessel_parent: wp.array(dtype=wp.int32),
-    vessel_depth: wp.array(dtype=wp.int32),
-    vessel_first_segment: wp.array(dtype=wp.int32),
-    vessel_attach_index: wp.array(dtype=wp.int32),
-    vessel_junction_gap: wp.array(dtype=wp.vec3),
+    tree: CenterlineTree,
 ):
     """Path length along the tree between (vessel_a, arc_a) and (vessel_b, arc_b), scaled."""
     ua = vessel_a
@@ -147,24 +159,24 @@ def _tree_path_length(
     ub = vessel_b
     xb = arc_b
     climb_b = float(0.0)
-    while vessel_depth[ua] > vessel_depth[ub]:
-        parent = int(vessel_parent[ua])
-        climb_a += xa + _scaled_length(vessel_junction_gap[ua], scale)
-        xa = _arc_to_point(seg_start, seg_end, vessel_first_segment[parent], vessel_attach_index[ua], scale)
+    while tree.vessel_depth[ua] > tree.vessel_depth[ub]:
+        parent = int(tree.vessel_parent[ua])
+        climb_a += xa + _scaled_length(tree.vessel_junction_gap[ua], scale)
+        xa = _arc_to_point(tree, tree.vessel_first_segment[parent], tree.vessel_attach_index[ua], scale)
         ua = parent
-    while vessel_depth[ub] > vessel_depth[ua]:
-        parent = int(vessel_parent[ub])
-        climb_b += xb + _scaled_length(vessel_junction_gap[ub], scale)
-        xb = _arc_to_point(seg_start, seg_end, vessel_first_segment[parent], vessel_attach_index[ub], scale)
+    while tree.vessel_depth[ub] > tree.vessel_depth[ua]:
+        parent = int(tree.vessel_parent[ub])
+        climb_b += xb + _scaled_length(tree.vessel_junction_gap[ub], scale)
+        xb = _arc_to_point(tree, tree.vessel_first_segment[parent], tree.vessel_attach_index[ub], scale)
         ub = parent
     while ua != ub:
-        parent_a = int(vessel_parent[ua])
-        climb_a += xa + _scaled_length(vessel_junction_gap[ua], scale)
-        xa = _arc_to_point(seg_start, seg_end, vessel_first_segment[parent_a], vessel_attach_index[ua], scale)
+        parent_a = int(tree.vessel_parent[ua])
+        climb_a += xa + _scaled_length(tree.vessel_junction_gap[ua], scale)
+        xa = _arc_to_point(tree, tree.vessel_first_segment[parent_a], tree.vessel_attach_index[ua], scale)
         ua = parent_a
-        parent_b = int(vessel_parent[ub])
-        climb_b += xb + _scaled_length(vessel_junction_gap[ub], scale)
-        xb = _arc_to_point(seg_start, seg_end, vessel_first_segment[parent_b], vessel_attach_index[ub], scale)
+        parent_b = int(tree.vessel_parent[ub])
+        climb_b += xb + _scaled_length(tree.vessel_junction_gap[ub], scale)
+        xb = _arc_to_point(tree, tree.vessel_first_segment[parent_b], tree.vessel_attach_index[ub], scale)
         ub = parent_b
     return climb_a + climb_b + wp.abs(xa - xb)
 
@@ -174,67 +186,45 @@ def snap_lanes_kernel(
     points: wp.array(dtype=wp.vec3),
     patient: wp.array(dtype=wp.int32),
     scale: wp.array(dtype=wp.vec2),
-    patient_segment_offset: wp.array(dtype=wp.int32),
-    seg_start: wp.array(dtype=wp.vec3),
-    seg_end: wp.array(dtype=wp.vec3),
-    seg_radius_start: wp.array(dtype=float),
-    seg_radius_end: wp.array(dtype=float),
-    lane_score: wp.array(dtype=float),
-    lane_segment: wp.array(dtype=wp.int32),
-    lane_t: wp.array(dtype=float),
+    tree: CenterlineTree,
+    best: LaneBest,
 ):
     """Stage 1, dim (queries, lanes): lane l scans segments first + l, first + l + lanes, ..."""
     i, lane = wp.tid()
-    lanes = lane_score.shape[0] // points.shape[0]
+    lanes = best.score.shape[0] // points.shape[0]
     p = patient[i]
     s = scale[i]
     q = points[i]
     best_score = float(_BIG)
     best_segment = int(-1)
     best_t = float(0.0)
-    k = int(patient_segment_offset[p] + lane)
-    last = int(patient_segment_offset[p + 1])
+    k = int(tree.patient_segment_offset[p] + lane)
+    last = int(tree.patient_segment_offset[p + 1])
     while k < last:
-        score, t = _segment_score(q, k, s, seg_start, seg_end, seg_radius_start, seg_radius_end)
+        score, t = _segment_score(q, k, s, tree)
         if score < best_score:
             best_score = score
             best_segment = k
             best_t = t
         k += lanes
     j = i * lanes + lane
-    lane_score[j] = best_score
-    lane_segment[j] = best_segment
-    lane_t[j] = best_t
+    best.score[j] = best_score
+    best.segment[j] = best_segment
+    best.t[j] = best_t
 
 
 @wp.kernel
 def finish_snap_kernel(
     scale: wp.array(dtype=wp.vec2),
-    lane_score: wp.array(dtype=float),
-    lane_segment: wp.array(dtype=wp.int32),
-    lane_t: wp.array(dtype=float),
-    seg_start: wp.array(dtype=wp.vec3),
-    seg_end: wp.array(dtype=wp.vec3),
-    seg_vessel: wp.array(dtype=wp.int32),
-    vessel_first_segment: wp.array(dtype=wp.int32),
+    best: LaneBest,
+    tree: CenterlineTree,
     vessel_out: wp.array(dtype=wp.int32),
     arc_out: wp.array(dtype=float),
 ):
     """Stage 2 of a snap, dim (queries,): (vessel, arc) of each query."""
     i = wp.tid()
-    lanes = lane_score.shape[0] // vessel_out.shape[0]
-    vessel, arc = _finish_snap(
-        i,
-        lanes,
-        scale[i],
-        lane_score,
-        lane_segment,
-        lane_t,
-        seg_start,
-        seg_end,
-        seg_vessel,
-        vessel_first_segment,
-    )
+    lanes = best.score.shape[0] // vessel_out.shape[0]
+    vessel, arc = _finish_snap(i, lanes, scale[i], best, tree)
     vessel_out[i] = vessel
     arc_out[i] = arc
 
@@ -246,30 +236,11 @@ def path_length_between_kernel(
     vessel_b: wp.array(dtype=wp.int32),
     arc_b: wp.array(dtype=float),
     scale: wp.array(dtype=wp.vec2),
-    seg_start: wp.array(dtype=wp.vec3),
-    seg_end: wp.array(dtype=wp.vec3),
-    vessel_parent: wp.array(dtype=wp.int32),
-    vessel_depth: wp.array(dtype=wp.int32),
-    vessel_first_segment: wp.array(dtype=wp.int32),
-    vessel_attach_index: wp.array(dtype=wp.int32),
-    vessel_junction_gap: wp.array(dtype=wp.vec3),
+    tree: CenterlineTree,
     length_out: wp.array(dtype=float),
 ):
     i = wp.tid()
-    length_out[i] = _tree_path_length(
-        int(vessel_a[i]),
-        arc_a[i],
-        int(vessel_b[i]),
-        arc_b[i],
-        scale[i],
-        seg_start,
-        seg_end,
-        vessel_parent,
-        vessel_depth,
-        vessel_first_segment,
-        vessel_attach_index,
-        vessel_junction_gap,
-    )
+    length_out[i] = _tree_path_length(int(vessel_a[i]), arc_a[i], int(vessel_b[i]), arc_b[i], scale[i], tree)
 
 
 @wp.kernel
@@ -277,44 +248,20 @@ def finish_path_length_kernel(
     scale: wp.array(dtype=wp.vec2),
     target_vessel: wp.array(dtype=wp.int32),
     target_arc: wp.array(dtype=float),
-    lane_score: wp.array(dtype=float),
-    lane_segment: wp.array(dtype=wp.int32),
-    lane_t: wp.array(dtype=float),
-    seg_start: wp.array(dtype=wp.vec3),
-    seg_end: wp.array(dtype=wp.vec3),
-    seg_vessel: wp.array(dtype=wp.int32),
-    vessel_parent: wp.array(dtype=wp.int32),
-    vessel_depth: wp.array(dtype=wp.int32),
-    vessel_first_segment: wp.array(dtype=wp.int32),
-    vessel_attach_index: wp.array(dtype=wp.int32),
-    vessel_junction_gap: wp.array(dtype=wp.vec3),
+    best: LaneBest,
+    tree: CenterlineTree,
     vessel_out: wp.array(dtype=wp.int32),
     arc_out: wp.array(dtype=float),
     length_out: wp.array(dtype=float),
 ):
     """Stage 2 of a snap plus the path length to each query's (already snapped) target."""
     i = wp.tid()
-    lanes = lane_score.shape[0] // vessel_out.shape[0]
+    lanes = best.score.shape[0] // vessel_out.shape[0]
     s = scale[i]
-    vessel, arc = _finish_snap(
-        i, lanes, s, lane_score, lane_segment, lane_t, seg_start, seg_end, seg_vessel, vessel_first_segment
-    )
+    vessel, arc = _finish_snap(i, lanes, s, best, tree)
     vessel_out[i] = vessel
     arc_out[i] = arc
-    length_out[i] = _tree_path_length(
-        vessel,
-        arc,
-        int(target_vessel[i]),
-        target_arc[i],
-        s,
-        seg_start,
-        seg_end,
-        vessel_parent,
-        vessel_depth,
-        vessel_first_segment,
-        vessel_attach_index,
-        vessel_junction_gap,
-    )
+    length_out[i] = _tree_path_length(vessel, arc, int(target_vessel[i]), target_arc[i], s, tree)
 
 
 class CenterlineGraph:
@@ -367,51 +314,32 @@ class CenterlineGraph:
         def put(values, dtype):
             return wp.array(np.ascontiguousarray(values), dtype=dtype, device=self.device)
 
-        self.seg_start = put(np.asarray(seg_start, np.float32), wp.vec3)
-        self.seg_end = put(np.asarray(seg_end, np.float32), wp.vec3)
-        self.seg_radius_start = put(np.asarray(seg_radius_start, np.float32), wp.float32)
-        self.seg_radius_end = put(np.asarray(seg_radius_end, np.float32), wp.float32)
-        self.seg_vessel = put(np.asarray(seg_vessel, np.int32), wp.int32)
-        self.patient_segment_offset = put(np.asarray(patient_segment_offset, np.int32), wp.int32)
-        self.vessel_parent = put(np.asarray(vessel_parent, np.int32), wp.int32)
-        self.vessel_depth = put(np.asarray(vessel_depth, np.int32), wp.int32)
-        self.vessel_first_segment = put(np.asarray(vessel_first_segment, np.int32), wp.int32)
-        self.vessel_attach_index = put(np.asarray(vessel_attach_index, np.int32), wp.int32)
-        self.vessel_junction_gap = put(np.asarray(vessel_junction_gap, np.float32), wp.vec3)
-        self._lane_buffers: tuple | None = None
+        self.tree = CenterlineTree()  # the arrays, on the device, as one record for the kernels
+        self.tree.seg_start = put(np.asarray(seg_start, np.float32), wp.vec3)
+        self.tree.seg_end = put(np.asarray(seg_end, np.float32), wp.vec3)
+        self.tree.seg_radius_start = put(np.asarray(seg_radius_start, np.float32), wp.float32)
+        self.tree.seg_radius_end = put(np.asarray(seg_radius_end, np.float32), wp.float32)
+        self.tree.seg_vessel = put(np.asarray(seg_vessel, np.int32), wp.int32)
+        self.tree.patient_segment_offset = put(np.asarray(patient_segment_offset, np.int32), wp.int32)
+        self.tree.vessel_parent = put(np.asarray(vessel_parent, np.int32), wp.int32)
+        self.tree.vessel_depth = put(np.asarray(vessel_depth, np.int32), wp.int32)
+        self.tree.vessel_first_segment = put(np.asarray(vessel_first_segment, np.int32), wp.int32)
+        self.tree.vessel_attach_index = put(np.asarray(vessel_attach_index, np.int32), wp.int32)
+        self.tree.vessel_junction_gap = put(np.asarray(vessel_junction_gap, np.float32), wp.vec3)
+        self._lane_buffers: LaneBest | None = None
 
-    def _tree_inputs(self) -> list:
-        return [
-            self.vessel_parent,
-            self.vessel_depth,
-            self.vessel_first_segment,
-            self.vessel_attach_index,
-            self.vessel_junction_gap,
-        ]
-
-    def _scan(self, points, patient, scale) -> tuple:
+    def _scan(self, points, patient, scale) -> LaneBest:
         """Stage 1 of a snap: each lane's best segment, in scratch arrays of shape (N * lanes,)."""
         size = points.shape[0] * self.lanes
-        if self._lane_buffers is None or self._lane_buffers[0].shape[0] != size:
-            self._lane_buffers = (
-                wp.empty(size, dtype=wp.float32, device=self.device),
-                wp.empty(size, dtype=wp.int32, device=self.device),
-                wp.empty(size, dtype=wp.float32, device=self.device),
-            )
+        if self._lane_buffers is None or self._lane_buffers.score.shape[0] != size:
+            self._lane_buffers = LaneBest()
+            self._lane_buffers.score = wp.empty(size, dtype=wp.float32, device=self.device)
+            self._lane_buffers.segment = wp.empty(size, dtype=wp.int32, device=self.device)
+            self._lane_buffers.t = wp.empty(size, dtype=wp.float32, device=self.device)
         wp.launch(
             snap_lanes_kernel,
             dim=(points.shape[0], self.lanes),
-            inputs=[
-                points,
-                patient,
-                scale,
-                self.patient_segment_offset,
-                self.seg_start,
-                self.seg_end,
-                self.seg_radius_start,
-                self.seg_radius_end,
-            ],
-            outputs=list(self._lane_buffers),
+            inputs=[points, patient, scale, self.tree, self._lane_buffers],
             device=self.device,
         )
         return self._lane_buffers
@@ -424,7 +352,7 @@ class CenterlineGraph:
         wp.launch(
             finish_snap_kernel,
             dim=points.shape[0],
-            inputs=[scale, *lanes, self.seg_start, self.seg_end, self.seg_vessel, self.vessel_first_segment],
+            inputs=[scale, lanes, self.tree],
             outputs=[vessel_out, arc_out],
             device=self.device,
         )
@@ -436,16 +364,7 @@ class CenterlineGraph:
         wp.launch(
             path_length_between_kernel,
             dim=vessel_a.shape[0],
-            inputs=[
-                vessel_a,
-                arc_a,
-                vessel_b,
-                arc_b,
-                scale,
-                self.seg_start,
-                self.seg_end,
-                *self._tree_inputs(),
-            ],
+            inputs=[vessel_a, arc_a, vessel_b, arc_b, scale, self.tree],
             outputs=[length_out],
             device=self.device,
         )
@@ -460,16 +379,7 @@ class CenterlineGraph:
         wp.launch(
             finish_path_length_kernel,
             dim=points.shape[0],
-            inputs=[
-                scale,
-                target_vessel,
-                target_arc,
-                *lanes,
-                self.seg_start,
-                self.seg_end,
-                self.seg_vessel,
-                *self._tree_inputs(),
-            ],
+            inputs=[scale, target_vessel, target_arc, lanes, self.tree],
             outputs=[vessel_out, arc_out, length_out],
             device=self.device,
         )
