@@ -67,24 +67,28 @@ def _is_replay_device(value) -> bool:
 
 @dataclass(frozen=True)
 class TrainSettings:
-    """The loop's knobs (Hydra: `training.*`, `replay.*`, and the algorithm's schedule keys)."""
+    """The loop's knobs (Hydra: `training.*`, `replay.*` (REPLAY_FIELDS), and the algorithm's schedule
+    keys (SCHEDULE_FIELDS)). These defaults are the configs' too (algos/config_schema.py)."""
 
-    total_steps: int
-    heatup_steps: int
-    updates_per_step: float
-    batch_size: int
-    steps_per_collect: int = 50
-    eval_every_steps: int = 250_000
-    eval_episodes: int = 250
+    total_steps: int  # exploration steps (transitions over all environments); paper: 1e7
+    heatup_steps: int  # random-action steps before learning
+    updates_per_step: float  # gradient updates per exploration step
+    batch_size: int  # sub-trajectories per update
+    steps_per_collect: int = 50  # collector steps per environment between update phases
+    eval_every_steps: int = 250_000  # paper: every 2.5e5 exploration steps
+    eval_episodes: int = 250  # paper: 250 episodes
     eval_num_envs: int = 16
-    eval_seed: int = 1_000_003
+    eval_seed: int = 1_000_003  # fixed evaluation episodes
     checkpoint_every_steps: int = 250_000
     log_every_steps: int = 10_000
-    replay_capacity: int = 1_000_000
-    replay_storage: str = "memory"
-    replay_device: str = "auto"  # auto | cpu | cuda[:N] (algos.replay.choose_replay_device)
-    store_recurrent_state: bool = True
-    time_limit_s: float | None = None  # stop (final evaluation + checkpoint) after this much wall time
+    replay_capacity: int = 1_000_000  # transitions; up to 1e7 (use replay.storage=memmap for large buffers)
+    replay_storage: str = "memory"  # memory | memmap (LazyMemmapStorage under run_dir/replay_memmap)
+    #: auto (the env's GPU when the whole capacity fits in half its free memory) | cpu | cuda[:N]
+    #: (algos.replay.choose_replay_device)
+    replay_device: str = "auto"
+    store_recurrent_state: bool = True  # keep the LSTM state per step (R2D2 stored state + burn-in)
+    #: wall-clock seconds; the run then evaluates, checkpoints and stops
+    time_limit_s: float | None = None
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -121,6 +125,17 @@ class TrainSettings:
         require_valid("training option ", checks, self)
 
 
+#: `replay.<key>` -> TrainSettings field.
+REPLAY_FIELDS = {
+    "capacity": "replay_capacity",
+    "storage": "replay_storage",
+    "device": "replay_device",
+    "store_recurrent_state": "store_recurrent_state",
+}
+#: TrainSettings fields set per algorithm, as `algo.<field>` (configs/algo/<name>.yaml).
+SCHEDULE_FIELDS = ("heatup_steps", "updates_per_step", "batch_size")
+
+
 @dataclass
 class Counters:
     """Everything the loop counts; saved in checkpoints so a resumed run continues the same schedule."""
@@ -141,12 +156,12 @@ def settings_from_config(cfg: dict[str, Any]) -> TrainSettings:
     training, replay, algo = dict(cfg.get("training", {})), dict(cfg.get("replay", {})), cfg["algo"]
     replay.pop("seed_from", None)
     names = {f.name for f in fields(TrainSettings)}
-    renamed = {f"replay_{k}" if k in ("capacity", "storage", "device") else k: v for k, v in replay.items()}
+    renamed = {REPLAY_FIELDS.get(k, k): v for k, v in replay.items()}
     values = {**training, **renamed}
     unknown = sorted(set(values) - names)
     if unknown:
         raise ValueError(f"unknown training/replay option(s) {unknown}; valid options are {sorted(names)}")
-    for key in ("heatup_steps", "updates_per_step", "batch_size"):
+    for key in SCHEDULE_FIELDS:
         if key not in algo:
             raise ValueError(f"algo config {algo.get('name')!r} lacks {key!r} (the loop reads it from algo/*.yaml)")
         values[key] = algo[key]
@@ -182,6 +197,9 @@ def compose_config(overrides: list[str], config_name: str = "config") -> dict[st
     from hydra import compose, initialize_config_dir
     from omegaconf import OmegaConf
 
+    from algos.config_schema import register_schemas
+
+    register_schemas()
     config_dir = str(Path(__file__).resolve().parents[1] / "configs")
     with initialize_config_dir(config_dir=config_dir, version_base="1.3"):
         cfg = compose(config_name=config_name, overrides=list(overrides))

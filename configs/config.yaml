@@ -2,8 +2,12 @@
 #   algo/  -> algos/<name>/ (+ the loop's schedule keys), env/ -> envs/config.py EnvConfig,
 #   logger/ -> algos/logging.py, experiment/ -> overrides for a named run (e.g. smoke),
 #   experiment_algo/<experiment>/ -> that run's settings per algorithm.
-# _self_ comes first so that the groups, and an experiment last of all, override these values.
+# Every default of `training:`, `replay:`, `algo.agent:` and `env.options:` is its dataclass's
+# (algos/config_schema.py builds the schemas from them); these files hold only what differs.
+# The schemas come first, then _self_, so that the groups, and an experiment last of all, override these values.
 defaults:
+  - schema/training@training   # algos.training.TrainSettings (but the schedule keys, which are algo.*)
+  - schema/replay@replay       # replay.capacity etc.: TrainSettings' replay_* fields
   - _self_
   - algo: sac
   - env: default
@@ -22,23 +26,14 @@ resume: false
 # Where everything is written; defaults to Hydra's run dir (override with hydra.run.dir=...).
 run_dir: ${hydra:runtime.output_dir}
 
+# training.*: the loop's schedule (algos.training.TrainSettings, where the defaults and their
+# documentation are), e.g. training.eval_every_steps=50000 training.time_limit_s=600
 training:
   total_steps: 10000000          # exploration steps (transitions over all environments); paper: 1e7
-  steps_per_collect: 50          # collector steps per environment between update phases
-  eval_every_steps: 250000       # paper: every 2.5e5 exploration steps
-  eval_episodes: 250             # paper: 250 episodes
-  eval_num_envs: 16
-  eval_seed: 1000003             # fixed evaluation episodes
-  checkpoint_every_steps: 250000
-  log_every_steps: 10000
-  time_limit_s: null             # wall-clock seconds; the run then evaluates, checkpoints and stops
 
-replay:
-  capacity: 1000000              # transitions; up to 1e7 (use storage=memmap for large buffers)
-  storage: memory                # memory | memmap (LazyMemmapStorage under run_dir/replay_memmap)
-  device: auto                   # auto (the env's GPU when the whole capacity fits in half its free memory) | cpu | cuda[:N]
-  store_recurrent_state: true    # keep the LSTM state per step (R2D2 stored state + burn-in)
-  seed_from: []                  # trajectory datasets written by scripts/collect.py
+# replay.*: capacity, storage (memory | memmap), device (auto | cpu | cuda[:N]), store_recurrent_state
+# (TrainSettings' replay_* fields) and seed_from (datasets written by scripts/collect.py), e.g.
+# replay.capacity=10000000 replay.storage=memmap replay.seed_from=[DATA]
 
 hydra:
   job:

@@ -16,7 +16,10 @@ import hydra
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig
 
+from algos.config_schema import register_schemas
 from algos.study.pipeline import run_pipeline
+
+register_schemas()  # configs/ pull the settings dataclasses' defaults from these (algos/config_schema.py)
 
 
 @hydra.main(config_path="../configs", config_name="config", version_base="1.3")

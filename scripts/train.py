@@ -12,8 +12,11 @@ or `python scripts/train.py distributed.nproc_per_node=N ...`, which starts the 
 import hydra
 from omegaconf import DictConfig, OmegaConf
 
+from algos.config_schema import register_schemas
 from algos.distributed.launching import launch
 from algos.training import train
+
+register_schemas()  # configs/ pull the settings dataclasses' defaults from these (algos/config_schema.py)
 
 
 @hydra.main(config_path="../configs", config_name="config", version_base="1.3")

@@ -15,6 +15,7 @@ from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
 from algos.checkpoint import load_checkpoint
+from algos.config_schema import register_schemas
 from algos.logging import read_csv_log
 from algos.sweeps import aggregate_sweep, load_sweep
 
@@ -55,6 +56,7 @@ def last_value(rows, name):
 
 
 def composed(overrides):
+    register_schemas()  # what scripts/train.py does before Hydra composes
     with initialize_config_dir(config_dir=str(REPO / "configs"), version_base="1.3"):
         return compose(config_name="config", overrides=overrides, return_hydra_config=True)
 
