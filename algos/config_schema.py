@@ -158,7 +158,13 @@ EnvSchema = make_schema(
 )
 
 #: ConfigStore names in group `schema`: configs/config.yaml, algo/*.yaml and env/default.yaml use them.
-SCHEMAS = {"training": TrainingSchema, "replay": ReplaySchema, "sac": SACSchema, "tdmpc2": TdMpc2Schema, "env": EnvSchema}
+SCHEMAS = {
+    "training": TrainingSchema,
+    "replay": ReplaySchema,
+    "sac": SACSchema,
+    "tdmpc2": TdMpc2Schema,
+    "env": EnvSchema,
+}
 
 
 def register_schemas() -> None:

@@ -32,21 +32,25 @@ from kernels.checks import require_valid
 
 @dataclass(frozen=True)
 class SACConfig:
-    """Hyper-parameters of the recurrent SAC agent (defaults: stEVE's ranges, see STEVE.md)."""
+    """Hyper-parameters of the recurrent SAC agent (defaults: stEVE's ranges, see STEVE.md).
+
+    The `agent:` keys of configs/algo/sac.yaml are these fields and NetworkSizes', flat.
+    """
 
     networks: NetworkSizes = field(default_factory=NetworkSizes)
-    actor_lr: float = 3e-4
+    actor_lr: float = 3e-4  # stEVE: 2.2e-4 to 3.2e-4
     critic_lr: float = 3e-4
     alpha_lr: float = 3e-4
     gamma: float = 0.99
     tau: float = 0.005
     alpha_init: float = 1.0
-    burn_in: int = 10
-    horizon: int = 20
+    burn_in: int = 10  # steps that only refresh the stored LSTM state
+    horizon: int = 20  # trained steps per sub-trajectory
     max_grad_norm: float | None = None
-    compile: bool = False
-    compile_mode: str = "default"
-    compile_backend: str = "inductor"
+    # speed (algos/compiling.py): compile the update's loss (forward + backward) as one graph
+    compile: bool = False  # worth it on CUDA; inductor needs minutes to build on CPU
+    compile_mode: str = "default"  # default | reduce-overhead (CUDA graphs) | max-autotune | max-autotune-no-cudagraphs
+    compile_backend: str = "inductor"  # inductor | cudagraphs | aot_eager | eager (the last two: capture only; tests)
 
     def __post_init__(self) -> None:
         checks = [

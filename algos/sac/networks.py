@@ -32,10 +32,10 @@ RECURRENT_KEYS = ("recurrent_state_h", "recurrent_state_c")
 class NetworkSizes:
     """Sizes of the recurrent SAC networks (stEVE: LSTM 500-900 units x 1 layer; heads 3-4 x 400-900)."""
 
-    lstm_hidden_size: int = 512
+    lstm_hidden_size: int = 512  # stEVE: 500-900 units
     lstm_num_layers: int = 1
-    head_hidden_sizes: tuple[int, ...] = (400, 400, 400)
-    task_encoding: str = "onehot"
+    head_hidden_sizes: tuple[int, ...] = (400, 400, 400)  # stEVE: 3-4 layers x 400-900
+    task_encoding: str = "onehot"  # onehot | embedding (learned, task_embedding_dim)
     task_embedding_dim: int = 16
 
     def __post_init__(self) -> None:

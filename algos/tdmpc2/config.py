@@ -2,8 +2,9 @@
 Control", ICLR 2024), with the official defaults, the paper's (Robertshaw et al. 2025) LSTM
 observation embedder, and the model-size presets of the official code (1M/5M/19M/48M).
 
-The `agent:` section of `configs/algo/tdmpc2.yaml` mirrors this dataclass key by key;
-`TdMpc2Config.from_dict` builds it from that section (or any plain dict) and rejects unknown keys by name.
+The `agent:` keys of `configs/algo/tdmpc2.yaml` are this dataclass's fields, with its defaults (the
+Hydra schema is built from it: algos/config_schema.py); `TdMpc2Config.from_dict` builds it from that
+section (or any plain dict) and rejects unknown keys by name.
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ class TdMpc2Config:
     """TD-MPC2 settings. Size fields left as None take the `model_size` preset."""
 
     # --- model
-    model_size: str = "5M"
+    model_size: str = "5M"  # a MODEL_SIZES preset
     enc_dim: int | None = None
     mlp_dim: int | None = None
     latent_dim: int | None = None
@@ -57,7 +58,7 @@ class TdMpc2Config:
     termination_coef: float = 1.0
     entropy_coef: float = 1e-4
     scale_tau: float = 0.01
-    discount: float | None = None  # None: from episode_length
+    discount: float | None = None  # None: clip((L/5 - 1) / (L/5), discount_min, discount_max), L = episode_length
     episode_length: int = 200
     discount_min: float = 0.95
     discount_max: float = 0.995
@@ -67,7 +68,7 @@ class TdMpc2Config:
     pi_eps: float = 1e-5
     grad_clip_norm: float = 20.0
     tau: float = 0.01
-    # --- planner
+    # --- planner (batched MPPI)
     mpc: bool = True  # False: act with the policy prior only
     iterations: int = 6
     num_samples: int = 512
@@ -79,8 +80,8 @@ class TdMpc2Config:
     max_plan_envs: int = 1024  # environments planned in one batch; more are planned in groups (GPU memory)
     # --- speed (algos/compiling.py)
     compile: bool = False  # compile the update's loss and the acting step (worth it on CUDA; slow to build on CPU)
-    compile_mode: str = "default"  # inductor mode; "reduce-overhead" adds CUDA graphs
-    compile_backend: str = "inductor"  # or "cudagraphs"; "aot_eager"/"eager" capture only (tests)
+    compile_mode: str = "default"  # default | reduce-overhead (CUDA graphs) | max-autotune | max-autotune-no-cudagraphs
+    compile_backend: str = "inductor"  # inductor | cudagraphs | aot_eager | eager (the last two: capture only; tests)
 
     def __post_init__(self) -> None:
         if self.model_size not in MODEL_SIZES:
