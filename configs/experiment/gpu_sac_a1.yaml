@@ -8,17 +8,6 @@ env:
   num_envs: 512
   device: cuda
   patients: all
-algo:
-  heatup_steps: 20000
-  updates_per_step: 0.05
-  batch_size: 128
-  agent:
-    # About 1e4 updates fit the budget. From alpha = 1 (stEVE's start) at lr 3e-4, the entropy
-    # coefficient needs ~1.5e4 updates to fall to 0.01, so the policy would stay near-random for the
-    # whole run: start at 0.1. A faster alpha_lr (1e-3) let alpha collapse and success dip mid-run
-    # (BENCHMARKS.md, "Single-task SAC on A1"); hence stEVE's rate.
-    alpha_init: 0.1
-    alpha_lr: 3.0e-4
 training:
   total_steps: 500000
   time_limit_s: 330            # leaves room for start-up and the final evaluation in 10 minutes

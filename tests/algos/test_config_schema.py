@@ -48,9 +48,18 @@ def test_bad_keys_and_types_are_refused_by_name_when_composing(override, named):
     assert named in text, f"error {text!r} does not name {named!r}"
 
 
-def test_an_experiment_file_with_a_key_of_another_algorithm_is_refused_by_name():
-    # experiment=gpu_sac_a1 sets SAC's algo.agent.alpha_init, which TD-MPC2 does not have
+def test_a_key_of_another_algorithm_is_refused_by_name():
+    # alpha_init is SAC's entropy start; TD-MPC2's agent has no such key
     with pytest.raises(ConfigCompositionException) as info:
-        compose_config(["algo=tdmpc2", "experiment=gpu_sac_a1", "run_dir=unused"])
+        compose_config(["algo=tdmpc2", "algo.agent.alpha_init=0.1", "run_dir=unused"])
     text = f"{info.value}\n{info.value.__cause__}"
     assert "alpha_init" in text and "TdMpc2" in text, text
+
+
+def test_an_experiment_keeps_its_algorithm_settings_in_experiment_algo():
+    # experiment=gpu_sac_a1's SAC settings live in experiment_algo/gpu_sac_a1/sac.yaml, so the
+    # experiment composes with either algorithm and only SAC gets them
+    sac = compose_config(["algo=sac", "experiment=gpu_sac_a1", "run_dir=unused"])
+    assert sac["algo"]["agent"]["alpha_init"] == 0.1 and sac["algo"]["batch_size"] == 128
+    tdmpc2 = compose_config(["algo=tdmpc2", "experiment=gpu_sac_a1", "run_dir=unused"])
+    assert tdmpc2["task"] == "A1" and "alpha_init" not in tdmpc2["algo"]["agent"]
