@@ -253,7 +253,7 @@ class BatchSimulator:
                 f"copy_rods_from: a batch of {other.num_envs} x {other.model.num_nodes} nodes into "
                 f"{self.num_envs} x {self.model.num_nodes}"
             )
-        for name, arr in vars(self.state).items():
+        for name, arr in self.state.named().items():
             wp.to_torch(arr)[ids] = wp.to_torch(getattr(other.state, name))[ids]
 
     def step(self, translation_mm_s: torch.Tensor, rotation_rad_s: torch.Tensor, dt: float) -> None:

@@ -31,6 +31,7 @@ from kernels.rod_kernels import (
     Chain,
     ChainInfo,
     RodParams,
+    RodStateArrays,
     chain_node,
     rest_turning,
     twist_coupling,
@@ -122,10 +123,8 @@ def pf_frames(
 @wp.kernel
 def pf_coupling(
     md: RodParams,
-    inserted: wp.array2d(dtype=wp.float64),
+    st: RodStateArrays,
     ch: Chain,
-    fault: wp.array(dtype=wp.int32),
-    phi: wp.array2d(dtype=wp.float64),
     cp_grad: wp.array2d(dtype=wp.vec2d),
     cp_active: wp.array2d(dtype=wp.vec2i),
     cp_wire_node: wp.array2d(dtype=wp.int32),
@@ -133,7 +132,7 @@ def pf_coupling(
 ):
     """Hinge p's pull on the roll: (gradient drop, Hessian) for its own device node and its guidewire node."""
     e, p = wp.tid()
-    if fault[e] != 0:
+    if st.fault[e] != 0:
         return
     n = ch.info[e].count
     cp_active[e, p] = wp.vec2i(0, 0)
@@ -141,9 +140,9 @@ def pf_coupling(
     if p < 1 or p >= n - 1:
         return
     g = chain_node(p, ch.info[e].c_start, ch.info[e].c_count, ch.info[e].w_start, md.n_cath)
-    jw = wire_segment_under(ch.depth[e, p], md, inserted, e)
+    jw = wire_segment_under(ch.depth[e, p], md, st.inserted, e)
     grad_c, hess_c, active_c, wnode, grad_w, hess_w, active_w, jw = twist_coupling(
-        e, p, g, md, ch.info[e].c_count, ch.info[e].first_free, inserted, phi, ch, jw
+        e, p, g, md, ch.info[e].c_count, ch.info[e].first_free, st, ch, jw
     )
     cp_grad[e, p] = wp.vec2d(grad_c, hess_c)
     cp_active[e, p] = wp.vec2i(active_c, active_w)
@@ -212,9 +211,7 @@ def pf_gather_twist(
 @wp.kernel
 def pf_twist_solve(
     md: RodParams,
-    inserted: wp.array2d(dtype=wp.float64),
-    fault: wp.array(dtype=wp.int32),
-    phi: wp.array2d(dtype=wp.float64),
+    st: RodStateArrays,
     tw_grad: wp.array2d(dtype=wp.float64),
     tw_hess: wp.array2d(dtype=wp.float64),
     tw_c: wp.array2d(dtype=wp.float64),
@@ -222,22 +219,20 @@ def pf_twist_solve(
 ):
     """One projected-Newton twist step per (environment, device)."""
     e, dev = wp.tid()
-    if fault[e] != 0:
+    if st.fault[e] != 0:
         return
-    twist_newton_step(e, dev, md, inserted, phi, tw_grad, tw_hess, tw_c, tw_d)
+    twist_newton_step(e, dev, md, st, tw_grad, tw_hess, tw_c, tw_d)
 
 
 @wp.kernel
 def pf_rest_turning(
     md: RodParams,
-    inserted: wp.array2d(dtype=wp.float64),
+    st: RodStateArrays,
     ch: Chain,
-    fault: wp.array(dtype=wp.int32),
-    phi: wp.array2d(dtype=wp.float64),
 ):
     """Combined bending stiffness and rest turning vector of chain node p (zero at the chain's ends)."""
     e, p = wp.tid()
-    if fault[e] != 0:
+    if st.fault[e] != 0:
         return
     n = ch.info[e].count
     if p >= n:
@@ -248,7 +243,7 @@ def pf_rest_turning(
         c_start = ch.info[e].c_start
         c_count = ch.info[e].c_count
         g = chain_node(p, c_start, c_count, ch.info[e].w_start, md.n_cath)
-        jw = wire_segment_under(ch.depth[e, p], md, inserted, e)
-        b, dtbar, jw = rest_turning(e, p, g, md, c_start, c_count, ch.info[e].first_free, inserted, phi, ch, jw)
+        jw = wire_segment_under(ch.depth[e, p], md, st.inserted, e)
+        b, dtbar, jw = rest_turning(e, p, g, md, c_start, c_count, ch.info[e].first_free, st, ch, jw)
     ch.B[e, p] = b
     ch.dtbar[e, p] = dtbar

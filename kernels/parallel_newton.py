@@ -43,6 +43,17 @@ mat66d = wp.types.matrix(shape=(6, 6), dtype=wp.float64)
 vec6d = wp.types.vector(length=6, dtype=wp.float64)
 
 
+@wp.struct
+class PairSystem:
+    """The block-tridiagonal system of node pairs, (pairs, E) each: 6x6 blocks and right-hand side."""
+
+    diag: wp.array2d(dtype=mat66d)  # diagonal blocks
+    low: wp.array2d(dtype=mat66d)  # coupling of pair k to pair k - 1
+    up: wp.array2d(dtype=mat66d)  # that coupling, kept for the back-substitution
+    factor: wp.array2d(dtype=mat66d)  # Cholesky factor of each eliminated row
+    rhs: wp.array2d(dtype=vec6d)  # right-hand side, then the solution
+
+
 @wp.func
 def cholesky6(a: mat66d):
     """Lower Cholesky factor c of a symmetric positive definite 6x6 matrix (a = c c^T; its lower triangle is read)."""
@@ -180,9 +191,7 @@ def assemble_pairs(
     fault: wp.array(dtype=wp.int32),
     sp: NewtonParams,
     md: RodParams,
-    cr_diag: wp.array2d(dtype=mat66d),
-    cr_low: wp.array2d(dtype=mat66d),
-    cr_rhs: wp.array2d(dtype=vec6d),
+    cr: PairSystem,
 ):
     """Pair k of chain nodes (2k, 2k + 1) as one 6x6 block row: diagonal, coupling to pair k - 1, rhs."""
     e, k = wp.tid()
@@ -194,10 +203,10 @@ def assemble_pairs(
     w_start = ch.info[e].w_start
     d0, s10, s20, r0 = assembled_row(e, 2 * k, n, c_start, c_count, w_start, md, sp, ch)
     d1, s11, s21, r1 = assembled_row(e, 2 * k + 1, n, c_start, c_count, w_start, md, sp, ch)
-    cr_diag[k, e] = blocks6(d0, wp.transpose(s11), s11, d1)
+    cr.diag[k, e] = blocks6(d0, wp.transpose(s11), s11, d1)
     # Node 2k couples to 2k - 2 (s20) and 2k - 1 (s10); node 2k + 1 only to 2k - 1 (s21).
-    cr_low[k, e] = blocks6(s20, s10, wp.mat33d(), s21)
-    cr_rhs[k, e] = vec6d(r0[0], r0[1], r0[2], r1[0], r1[1], r1[2])
+    cr.low[k, e] = blocks6(s20, s10, wp.mat33d(), s21)
+    cr.rhs[k, e] = vec6d(r0[0], r0[1], r0[2], r1[0], r1[1], r1[2])
 
 
 @wp.kernel
@@ -205,11 +214,7 @@ def cr_reduce(
     stride: int,
     num_rows: int,
     fault: wp.array(dtype=wp.int32),
-    cr_diag: wp.array2d(dtype=mat66d),
-    cr_low: wp.array2d(dtype=mat66d),
-    cr_up: wp.array2d(dtype=mat66d),
-    cr_factor: wp.array2d(dtype=mat66d),
-    cr_rhs: wp.array2d(dtype=vec6d),
+    cr: PairSystem,
 ):
     """One level of cyclic reduction: row i ((i + 1) % 2 stride == 0) absorbs rows i -/+ stride."""
     e, i = wp.tid()
@@ -217,26 +222,26 @@ def cr_reduce(
         return
     lo = i - stride
     hi = i + stride
-    low_i = cr_low[i, e]  # coupling (i, lo)
-    cr_up[lo, e] = low_i  # kept for substitution: this slot is overwritten below
+    low_i = cr.low[i, e]  # coupling (i, lo)
+    cr.up[lo, e] = low_i  # kept for substitution: this slot is overwritten below
     # With D_lo = c c^T and y = c^-1 low_i^T: low_i D_lo^-1 x = y^T (c^-1 x).
-    c = cholesky6(cr_diag[lo, e])
-    cr_factor[lo, e] = c  # row lo is eliminated at this level: substitution reuses its factor
+    c = cholesky6(cr.diag[lo, e])
+    cr.factor[lo, e] = c  # row lo is eliminated at this level: substitution reuses its factor
     y = lower_solve6(c, wp.transpose(low_i))
     yt = wp.transpose(y)
-    diag = cr_diag[i, e] - yt * y
-    rhs = cr_rhs[i, e] - yt * lower_solve6v(c, cr_rhs[lo, e])
-    new_low = -(yt * lower_solve6(c, cr_low[lo, e]))  # coupling (i, lo - stride)
+    diag = cr.diag[i, e] - yt * y
+    rhs = cr.rhs[i, e] - yt * lower_solve6v(c, cr.rhs[lo, e])
+    new_low = -(yt * lower_solve6(c, cr.low[lo, e]))  # coupling (i, lo - stride)
     if hi < num_rows:
-        low_hi = cr_low[hi, e]  # coupling (hi, i); low_hi^T D_hi^-1 x = w^T (c_hi^-1 x)
-        c_hi = cholesky6(cr_diag[hi, e])
+        low_hi = cr.low[hi, e]  # coupling (hi, i); low_hi^T D_hi^-1 x = w^T (c_hi^-1 x)
+        c_hi = cholesky6(cr.diag[hi, e])
         w = lower_solve6(c_hi, low_hi)
         wt = wp.transpose(w)
         diag = diag - wt * w
-        rhs = rhs - wt * lower_solve6v(c_hi, cr_rhs[hi, e])
-    cr_diag[i, e] = diag
-    cr_low[i, e] = new_low
-    cr_rhs[i, e] = rhs
+        rhs = rhs - wt * lower_solve6v(c_hi, cr.rhs[hi, e])
+    cr.diag[i, e] = diag
+    cr.low[i, e] = new_low
+    cr.rhs[i, e] = rhs
 
 
 @wp.kernel
@@ -244,26 +249,22 @@ def cr_substitute(
     stride: int,
     num_rows: int,
     fault: wp.array(dtype=wp.int32),
-    cr_diag: wp.array2d(dtype=mat66d),
-    cr_low: wp.array2d(dtype=mat66d),
-    cr_up: wp.array2d(dtype=mat66d),
-    cr_factor: wp.array2d(dtype=mat66d),
-    cr_rhs: wp.array2d(dtype=vec6d),
+    cr: PairSystem,
 ):
     """Solve the rows eliminated at this level from their already solved neighbours (in place in rhs)."""
     e, j = wp.tid()
     if fault[e] != 0 or (j + 1) % stride != 0 or (j + 1) % (2 * stride) == 0:
         return
-    r = cr_rhs[j, e]
+    r = cr.rhs[j, e]
     if j - stride >= 0:
-        r = r - cr_low[j, e] * cr_rhs[j - stride, e]
+        r = r - cr.low[j, e] * cr.rhs[j - stride, e]
     c = mat66d()
     if j + stride < num_rows:
-        r = r - wp.transpose(cr_up[j, e]) * cr_rhs[j + stride, e]
-        c = cr_factor[j, e]  # factored by row j + stride when it eliminated this row
+        r = r - wp.transpose(cr.up[j, e]) * cr.rhs[j + stride, e]
+        c = cr.factor[j, e]  # factored by row j + stride when it eliminated this row
     else:
-        c = cholesky6(cr_diag[j, e])  # the last row, or one without a row above: never factored
-    cr_rhs[j, e] = cholesky_solve6v(c, r)
+        c = cholesky6(cr.diag[j, e])  # the last row, or one without a row above: never factored
+    cr.rhs[j, e] = cholesky_solve6v(c, r)
 
 
 @wp.func

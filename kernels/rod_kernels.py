@@ -67,6 +67,25 @@ class RodParams:
 
 
 @wp.struct
+class RodStateArrays:
+    """A batch's time-varying arrays as one record (`kernels.rod_solver.RodState.arrays`), (E, nodes)
+    unless noted; units as `RodState` states them."""
+
+    fault: wp.array(dtype=wp.int32)  # (E,) 1 = diverged or frozen: kernels leave the environment alone
+    inserted: wp.array2d(dtype=wp.float64)  # (E, 2) inserted length per device, mm
+    base_roll: wp.array2d(dtype=wp.float64)  # (E, 2) proximal rotation per device, rad
+    x: wp.array2d(dtype=wp.vec3d)  # positions, mm
+    v: wp.array2d(dtype=wp.vec3d)  # velocities, mm/s
+    phi: wp.array2d(dtype=wp.float64)  # roll of the material frame, rad
+    force: wp.array2d(dtype=wp.float32)  # wall normal force magnitude, kg mm/s^2
+    node_class: wp.array2d(dtype=wp.int32)  # 0 in the sheath, 1 wire inside the catheter, 2 free
+    wall_qgap: wp.array2d(dtype=wp.float64)  # wall clearance where the wall was last queried, mm
+    wall_qpos: wp.array2d(dtype=wp.vec3d)  # that query point, mm
+    wall_normal: wp.array2d(dtype=wp.vec3d)  # outward wall normal there
+    rest_turning: wp.array2d(dtype=wp.vec3d)  # last sub-step's rest turning vector
+
+
+@wp.struct
 class Chain:
     """Per-environment chain arrays, (E, chain position) unless noted (`RodScratch.chain`)."""
 
@@ -238,20 +257,18 @@ def advance_inserted(
     trans_vel: wp.array2d(dtype=wp.float64),
     rot_vel: wp.array2d(dtype=wp.float64),
     dt: wp.float64,
-    fault: wp.array(dtype=wp.int32),
-    inserted: wp.array2d(dtype=wp.float64),
-    base_roll: wp.array2d(dtype=wp.float64),
+    st: RodStateArrays,
     feed_vel: wp.array2d(dtype=wp.float64),
 ):
     """Move both proximal ends; keep each device in its sheath range and the wire's hub behind the catheter's."""
     e = wp.tid()
-    if fault[e] != 0:
+    if st.fault[e] != 0:
         feed_vel[e, 0] = F0
         feed_vel[e, 1] = F0
         return
     excess = md.lengths[1] - md.lengths[0]  # how far the wire may lead the catheter before its hub enters it
-    lc_old = inserted[e, 0]
-    lw_old = inserted[e, 1]
+    lc_old = st.inserted[e, 0]
+    lw_old = st.inserted[e, 1]
     lc = wp.clamp(lc_old + trans_vel[e, 0] * dt, F0, md.max_inserted[0])
     lw_max = md.max_inserted[1]
     if lc > F0:
@@ -260,12 +277,12 @@ def advance_inserted(
             lc = wp.min(lc_old, lw_old - excess)
         lw_max = wp.min(lw_max, wp.max(lc + excess, wp.min(lw_old, lw_max)))
     lw = wp.clamp(lw_old + trans_vel[e, 1] * dt, F0, lw_max)
-    inserted[e, 0] = lc
-    inserted[e, 1] = lw
+    st.inserted[e, 0] = lc
+    st.inserted[e, 1] = lw
     feed_vel[e, 0] = (lc - lc_old) / dt
     feed_vel[e, 1] = (lw - lw_old) / dt
-    base_roll[e, 0] = base_roll[e, 0] + rot_vel[e, 0] * dt
-    base_roll[e, 1] = base_roll[e, 1] + rot_vel[e, 1] * dt
+    st.base_roll[e, 0] = st.base_roll[e, 0] + rot_vel[e, 0] * dt
+    st.base_roll[e, 1] = st.base_roll[e, 1] + rot_vel[e, 1] * dt
 
 
 @wp.kernel
@@ -330,20 +347,11 @@ def plan_chain(
 @wp.kernel
 def place_kinematic_nodes(
     md: RodParams,
-    inserted: wp.array2d(dtype=wp.float64),
-    base_roll: wp.array2d(dtype=wp.float64),
+    st: RodStateArrays,
     feed_vel: wp.array2d(dtype=wp.float64),
     chain_info: wp.array(dtype=ChainInfo),
-    fault: wp.array(dtype=wp.int32),
     ins_point: wp.array(dtype=wp.vec3d),
     ins_dir: wp.array(dtype=wp.vec3d),
-    x: wp.array2d(dtype=wp.vec3d),
-    v: wp.array2d(dtype=wp.vec3d),
-    phi: wp.array2d(dtype=wp.float64),
-    force: wp.array2d(dtype=wp.float32),
-    node_class: wp.array2d(dtype=wp.int32),
-    wall_qgap: wp.array2d(dtype=wp.float64),
-    rest_turning: wp.array2d(dtype=wp.vec3d),
     x_start: wp.array2d(dtype=wp.vec3d),
 ):
     """Nodes in the sheath follow the insertion axis; guidewire nodes inside the catheter follow its centreline.
@@ -353,83 +361,76 @@ def place_kinematic_nodes(
     nodes are off the chain, so their last rest turning (`fold_rest_turning_rate`) is forgotten.
     """
     e, g = wp.tid()
-    if fault[e] != 0:  # frozen (another environment's relaxation) or faulted: left as it is
+    if st.fault[e] != 0:  # frozen (another environment's relaxation) or faulted: left as it is
         return
-    x_start[e, g] = x[e, g]
+    x_start[e, g] = st.x[e, g]
     dev = int(0)
     if g >= md.n_cath:
         dev = 1
-    outside = md.lengths[dev] - inserted[e, dev]
+    outside = md.lengths[dev] - st.inserted[e, dev]
     depth = md.node_s[g] - outside
     if depth <= F0:
-        x[e, g] = axis_point(ins_point[e], ins_dir[e], depth)
-        v[e, g] = ins_dir[e] * feed_vel[e, dev]
-        phi[e, g] = base_roll[e, dev]
-        force[e, g] = wp.float32(0.0)
-        node_class[e, g] = 0
-        wall_qgap[e, g] = UNKNOWN_GAP
-        rest_turning[e, g] = NO_REST_TURNING
+        st.x[e, g] = axis_point(ins_point[e], ins_dir[e], depth)
+        st.v[e, g] = ins_dir[e] * feed_vel[e, dev]
+        st.phi[e, g] = st.base_roll[e, dev]
+        st.force[e, g] = wp.float32(0.0)
+        st.node_class[e, g] = 0
+        st.wall_qgap[e, g] = UNKNOWN_GAP
+        st.rest_turning[e, g] = NO_REST_TURNING
         return
     slaved = dev == 1 and chain_info[e].c_count > 0 and (g - md.n_cath) < chain_info[e].w_first_free
-    was_slaved = node_class[e, g] == 1
-    node_class[e, g] = 2
+    was_slaved = st.node_class[e, g] == 1
+    st.node_class[e, g] = 2
     if slaved:
-        node_class[e, g] = 1
+        st.node_class[e, g] = 1
     # A wire node leaving the catheter tip starts on the catheter's tangent line, where it really is.
     if slaved or (dev == 1 and was_slaved):
-        oc = md.lengths[0] - inserted[e, 0]
-        x[e, g] = catheter_point_at_depth(x, md, e, oc, depth, ins_point[e], ins_dir[e])
+        oc = md.lengths[0] - st.inserted[e, 0]
+        st.x[e, g] = catheter_point_at_depth(st.x, md, e, oc, depth, ins_point[e], ins_dir[e])
         # Velocity of the catheter material at that depth (the wire's own sliding is along the axis).
         s = depth + oc
         j = wp.clamp(upper_bound(md.node_s, 0, md.n_cath, s) - 1, 0, md.n_cath - 2)
         a = wp.clamp((s - md.node_s[j]) / (md.node_s[j + 1] - md.node_s[j]), F0, F1)
-        v[e, g] = v[e, j] * (F1 - a) + v[e, j + 1] * a
-        force[e, g] = wp.float32(0.0)
-        wall_qgap[e, g] = UNKNOWN_GAP
-        rest_turning[e, g] = NO_REST_TURNING
+        st.v[e, g] = st.v[e, j] * (F1 - a) + st.v[e, j + 1] * a
+        st.force[e, g] = wp.float32(0.0)
+        st.wall_qgap[e, g] = UNKNOWN_GAP
+        st.rest_turning[e, g] = NO_REST_TURNING
 
 
 @wp.kernel
 def gather_chain(
     md: RodParams,
-    inserted: wp.array2d(dtype=wp.float64),
+    st: RodStateArrays,
     ch: Chain,
-    fault: wp.array(dtype=wp.int32),
-    x: wp.array2d(dtype=wp.vec3d),
-    v: wp.array2d(dtype=wp.vec3d),
-    force: wp.array2d(dtype=wp.float32),
     ext_force: wp.array2d(dtype=wp.vec3d),
     x_start: wp.array2d(dtype=wp.vec3d),
-    wall_qgap: wp.array2d(dtype=wp.float64),
-    wall_normal: wp.array2d(dtype=wp.vec3d),
-    wall_qpos: wp.array2d(dtype=wp.vec3d),
 ):
     e, p = wp.tid()
     n = ch.info[e].count
-    if p >= n or fault[e] != 0:  # frozen or faulted: its chain is not read until it is reset
+    if p >= n or st.fault[e] != 0:  # frozen or faulted: its chain is not read until it is reset
         return
     c_start = ch.info[e].c_start
     c_count = ch.info[e].c_count
     w_start = ch.info[e].w_start
     g = chain_node(p, c_start, c_count, w_start, md.n_cath)
-    oc = md.lengths[0] - inserted[e, 0]
-    ow = md.lengths[1] - inserted[e, 1]
+    oc = md.lengths[0] - st.inserted[e, 0]
+    ow = md.lengths[1] - st.inserted[e, 1]
     depth = md.node_s[g] - oc
     if g >= md.n_cath:
         depth = md.node_s[g] - ow
-    ch.x0[e, p] = x[e, g]
-    ch.v0[e, p] = v[e, g]
-    ch.x[e, p] = x[e, g]
+    ch.x0[e, p] = st.x[e, g]
+    ch.v0[e, p] = st.v[e, g]
+    ch.x[e, p] = st.x[e, g]
     ch.depth[e, p] = depth
-    ch.force0[e, p] = wp.float64(force[e, g])
+    ch.force0[e, p] = wp.float64(st.force[e, g])
     ch.fext[e, p] = ext_force[e, g]
-    ch.normal[e, p] = wall_normal[e, g]
-    ch.qpos[e, p] = wall_qpos[e, g]
-    ch.qgap[e, p] = wall_qgap[e, g]
-    if wall_qgap[e, g] == UNKNOWN_GAP:
+    ch.normal[e, p] = st.wall_normal[e, g]
+    ch.qpos[e, p] = st.wall_qpos[e, g]
+    ch.qgap[e, p] = st.wall_qgap[e, g]
+    if st.wall_qgap[e, g] == UNKNOWN_GAP:
         ch.gap[e, p] = wp.float64(1.0e6)  # not queried since it entered the chain: no contact yet
     else:
-        ch.gap[e, p] = wall_qgap[e, g] - wp.length(x[e, g] - wall_qpos[e, g])  # 1-Lipschitz lower bound
+        ch.gap[e, p] = st.wall_qgap[e, g] - wp.length(st.x[e, g] - st.wall_qpos[e, g])  # 1-Lipschitz lower bound
     free = int(1)
     if p < ch.info[e].first_free:
         free = 0
@@ -458,7 +459,7 @@ def gather_chain(
             d1 = md.node_s[g1] - ow
         hi = wp.float64(0.5) * (d1 + depth)
     density = md.node_lin_density[g]
-    if g < md.n_cath and depth <= inserted[e, 1]:
+    if g < md.n_cath and depth <= st.inserted[e, 1]:
         density = density + md.node_lin_density[md.n_cath]
     ch.mass[e, p] = density * (hi - lo)
     ch.radius[e, p] = wp.float64(md.node_radius[g])
@@ -472,8 +473,7 @@ def coverage(
     md: RodParams,
     c_count: int,
     depth: wp.float64,
-    inserted: wp.array2d(dtype=wp.float64),
-    phi: wp.array2d(dtype=wp.float64),
+    st: RodStateArrays,
     jw_from: int,
 ):
     """Bending stiffness, rest curvature and roll of each device at chain node p.
@@ -497,9 +497,9 @@ def coverage(
         if g > 0 and g < md.n_cath - 1:
             bc = md.node_EI[g]
             kc = md.node_kappa[g]
-            pc = phi[e, g]
-        if depth <= inserted[e, 1]:
-            ow = md.lengths[1] - inserted[e, 1]
+            pc = st.phi[e, g]
+        if depth <= st.inserted[e, 1]:
+            ow = md.lengths[1] - st.inserted[e, 1]
             sw = depth + ow
             lo = md.n_cath
             hi = md.n_cath + md.n_wire
@@ -512,7 +512,7 @@ def coverage(
             if sw < md.node_s[hi - 1]:
                 bw = md.node_EI[jw] * (F1 - a) + md.node_EI[jw + 1] * a
                 kw = md.node_kappa[jw] * (F1 - a) + md.node_kappa[jw + 1] * a
-                pw = phi[e, jw] * (F1 - a) + phi[e, jw + 1] * a
+                pw = st.phi[e, jw] * (F1 - a) + st.phi[e, jw + 1] * a
                 wnode = jw
                 if a > wp.float64(0.5):
                     wnode = jw + 1
@@ -520,7 +520,7 @@ def coverage(
         if g < md.n_cath + md.n_wire - 1:
             bw = md.node_EI[g]
             kw = md.node_kappa[g]
-            pw = phi[e, g]
+            pw = st.phi[e, g]
             wnode = g
     return bc, kc, pc, bw, kw, pw, wnode, jw
 
@@ -557,8 +557,7 @@ def twist_coupling(
     md: RodParams,
     c_count: int,
     first_free: int,
-    inserted: wp.array2d(dtype=wp.float64),
-    phi: wp.array2d(dtype=wp.float64),
+    st: RodStateArrays,
     ch: Chain,
     jw_from: int,
 ):
@@ -568,7 +567,7 @@ def twist_coupling(
     Returns (grad_c, hess_c, active_c, wire_node, grad_w, hess_w, active_w, jw); `tw_grad` loses grad_*
     and `tw_hess` gains hess_* (see `coverage` for wire_node and jw).
     """
-    bc, kc, pc, bw, kw, pw, wnode, jw = coverage(e, p, g, md, c_count, ch.depth[e, p], inserted, phi, jw_from)
+    bc, kc, pc, bw, kw, pw, wnode, jw = coverage(e, p, g, md, c_count, ch.depth[e, p], st, jw_from)
     la = ch.edge_len[e, p - 1]
     lb = ch.edge_len[e, p]
     lbar = dual_length(ch.edge_len, e, p, first_free)
@@ -602,16 +601,15 @@ def twist_newton_step(
     e: int,
     dev: int,
     md: RodParams,
-    inserted: wp.array2d(dtype=wp.float64),
-    phi: wp.array2d(dtype=wp.float64),
+    st: RodStateArrays,
     tw_grad: wp.array2d(dtype=wp.float64),
     tw_hess: wp.array2d(dtype=wp.float64),
     tw_c: wp.array2d(dtype=wp.float64),
     tw_d: wp.array2d(dtype=wp.float64),
 ):
-    """One projected-Newton step of one device's twist chain (tridiagonal, Thomas algorithm), in place in phi."""
+    """One projected-Newton step of one device's twist chain (tridiagonal, Thomas algorithm), in place in `st.phi`."""
     lo, hi = device_range(dev, md)
-    outside = md.lengths[dev] - inserted[e, dev]
+    outside = md.lengths[dev] - st.inserted[e, dev]
     j0 = upper_bound(md.node_s, lo, hi, outside)  # first node inside the patient
     if j0 < hi and j0 > lo:
         for j in range(j0, hi):
@@ -619,9 +617,9 @@ def twist_newton_step(
             k_next = F0
             if j < hi - 1:
                 k_next = md.edge_GJ[j] / (md.node_s[j + 1] - md.node_s[j])
-            grad = k_prev * (phi[e, j] - phi[e, j - 1]) + tw_grad[e, j]
+            grad = k_prev * (st.phi[e, j] - st.phi[e, j - 1]) + tw_grad[e, j]
             if j < hi - 1:
-                grad = grad - k_next * (phi[e, j + 1] - phi[e, j])
+                grad = grad - k_next * (st.phi[e, j + 1] - st.phi[e, j])
             diag = k_prev + k_next + wp.max(tw_hess[e, j], F0)
             sub = -k_prev
             cp_prev = F0
@@ -636,7 +634,7 @@ def twist_newton_step(
         for jj in range(hi - j0):
             j = hi - 1 - jj
             step = tw_d[e, j] - tw_c[e, j] * step
-            phi[e, j] = phi[e, j] + step
+            st.phi[e, j] = st.phi[e, j] + step
 
 
 @wp.func
@@ -648,8 +646,7 @@ def rest_turning(
     c_start: int,
     c_count: int,
     first_free: int,
-    inserted: wp.array2d(dtype=wp.float64),
-    phi: wp.array2d(dtype=wp.float64),
+    st: RodStateArrays,
     ch: Chain,
     jw_from: int,
 ):
@@ -657,12 +654,12 @@ def rest_turning(
 
     Returns (B, dtbar, jw).
     """
-    bc, kc, pc, bw, kw, pw, wnode, jw = coverage(e, p, g, md, c_count, ch.depth[e, p], inserted, phi, jw_from)
+    bc, kc, pc, bw, kw, pw, wnode, jw = coverage(e, p, g, md, c_count, ch.depth[e, p], st, jw_from)
     btot = bc + bw
     if btot > F0:
         # Hinge weight: the half-cells either side act in series (sheath = rigid, catheter tip = stepped).
         wire_ei = md.node_EI[md.n_cath + md.n_wire - 2]
-        lw_tip = inserted[e, 1]
+        lw_tip = st.inserted[e, 1]
         eb_l = edge_bending_stiffness(e, p - 1, first_free, c_start, c_count, ch.depth, md.node_EI, wire_ei, lw_tip)
         eb_r = edge_bending_stiffness(e, p, first_free, c_start, c_count, ch.depth, md.node_EI, wire_ei, lw_tip)
         compliance = wp.float64(0.5) * ch.edge_len[e, p - 1] / eb_l + wp.float64(0.5) * ch.edge_len[e, p] / eb_r
@@ -681,11 +678,9 @@ def rest_turning(
 @wp.kernel
 def frames_and_twist(
     md: RodParams,
-    inserted: wp.array2d(dtype=wp.float64),
+    st: RodStateArrays,
     ch: Chain,
     ref_normal: wp.array(dtype=wp.vec3d),
-    fault: wp.array(dtype=wp.int32),
-    phi: wp.array2d(dtype=wp.float64),
     tw_grad: wp.array2d(dtype=wp.float64),
     tw_hess: wp.array2d(dtype=wp.float64),
     tw_c: wp.array2d(dtype=wp.float64),
@@ -693,7 +688,7 @@ def frames_and_twist(
 ):
     """Bishop frames along the chain, one Newton step of the quasi-static twist, then rest turning vectors."""
     e = wp.tid()
-    if fault[e] != 0:
+    if st.fault[e] != 0:
         return
     n = ch.info[e].count
     c_start = ch.info[e].c_start
@@ -719,7 +714,7 @@ def frames_and_twist(
     for p in range(1, n - 1):
         g = chain_node(p, c_start, c_count, w_start, md.n_cath)
         grad_c, hess_c, active_c, wnode, grad_w, hess_w, active_w, jw = twist_coupling(
-            e, p, g, md, c_count, first_free, inserted, phi, ch, jw
+            e, p, g, md, c_count, first_free, st, ch, jw
         )
         if active_c == 1:
             tw_grad[e, g] = tw_grad[e, g] - grad_c
@@ -728,7 +723,7 @@ def frames_and_twist(
             tw_grad[e, wnode] = tw_grad[e, wnode] - grad_w
             tw_hess[e, wnode] = tw_hess[e, wnode] + hess_w
     for dev in range(2):
-        twist_newton_step(e, dev, md, inserted, phi, tw_grad, tw_hess, tw_c, tw_d)
+        twist_newton_step(e, dev, md, st, tw_grad, tw_hess, tw_c, tw_d)
     # Combined stiffness and rest turning vector at every interior chain node.
     for p in range(n):
         ch.B[e, p] = F0
@@ -736,7 +731,7 @@ def frames_and_twist(
     jw = md.n_cath
     for p in range(1, n - 1):
         g = chain_node(p, c_start, c_count, w_start, md.n_cath)
-        b, dtbar, jw = rest_turning(e, p, g, md, c_start, c_count, first_free, inserted, phi, ch, jw)
+        b, dtbar, jw = rest_turning(e, p, g, md, c_start, c_count, first_free, st, ch, jw)
         if b > F0:
             ch.B[e, p] = b
             ch.dtbar[e, p] = dtbar
@@ -822,29 +817,28 @@ def holonomy_forces(
 @wp.kernel
 def fold_rest_turning_rate(
     ch: Chain,
-    fault: wp.array(dtype=wp.int32),
+    st: RodStateArrays,
     n_cath: int,
     damping: wp.float64,
-    rest_turning: wp.array2d(dtype=wp.vec3d),
 ):
     """Corotational bending damping (`RodSolverConfig.corotational_damping`): damp deformation only.
 
     The Rayleigh term damps the sub-step's change of the world turning vector, which a curved tip
     rolled by its hub changes without deforming. The residual's change is that minus the rest
     turning's own change; the latter is taken from the last sub-step (kept per device node in
-    `rest_turning`), so with `damping` = beta / dt the solve's rest turning becomes
+    `st.rest_turning`), so with `damping` = beta / dt the solve's rest turning becomes
     rho + damping (rho - rho_prev). Runs after `holonomy_forces`, which needs the elastic rho.
     """
     e, p = wp.tid()
-    if fault[e] != 0 or p < 1 or p >= ch.info[e].count - 1:
+    if st.fault[e] != 0 or p < 1 or p >= ch.info[e].count - 1:
         return
     g = chain_node(p, ch.info[e].c_start, ch.info[e].c_count, ch.info[e].w_start, n_cath)
     if ch.B[e, p] <= F0:
-        rest_turning[e, g] = NO_REST_TURNING
+        st.rest_turning[e, g] = NO_REST_TURNING
         return
     now = ch.dtbar[e, p]
-    before = rest_turning[e, g]
-    rest_turning[e, g] = now
+    before = st.rest_turning[e, g]
+    st.rest_turning[e, g] = now
     if before[0] != NO_REST_TURNING[0] and damping > F0:
         ch.dtbar[e, p] = now + (now - before) * damping
 
@@ -920,7 +914,7 @@ def node_term(
     sp: NewtonParams,
     ch: Chain,
 ):
-    """Gradient and Hessian of a free chain node's own terms: inertia, external load, wall contact, sp.friction."""
+    """Gradient and Hessian of a free chain node's own terms: inertia, external load, wall contact, friction."""
     eye = wp.identity(n=3, dtype=wp.float64)
     inv_dt = F1 / sp.dt
     inv_dt2 = inv_dt * inv_dt
@@ -935,7 +929,7 @@ def node_term(
         grad = grad - nrm * (sp.contact_stiffness * gap)
         hess = hess + wp.outer(nrm, nrm) * sp.contact_stiffness
     if ch.force0[e, p] > F0 and sp.friction > F0:
-        # Coulomb sp.friction as implicit viscous drag with the lagged slip speed: it only ever
+        # Coulomb friction as implicit viscous drag with the lagged slip speed: it only ever
         # opposes the new slip (no reversal chatter) and equals mu N while sliding steadily.
         proj = eye - wp.outer(nrm, nrm)
         speed = wp.length(proj * ch.v0[e, p])
@@ -1033,7 +1027,7 @@ def assemble_and_solve(
         diag[p, e] = zero3
         sub1[p, e] = zero3
         sub2[p, e] = zero3
-    # Inertia, external load, wall contact and sp.friction (node terms).
+    # Inertia, external load, wall contact and friction (node terms).
     for p in range(n):
         if ch.free[e, p] == 1:
             grad, hess = node_term(e, p, sp, ch)
@@ -1112,7 +1106,7 @@ def assemble_and_solve(
         rhs[p, e] = x
         x_next2 = x_next
         x_next = x
-    # Trust region: no node moves more than sp.max_step per Newton step, so contacts are met before
+    # Trust region: no node moves more than `sp.max_step` per Newton step, so contacts are met before
     # a node can jump through a wall (the step is scaled as a whole, keeping its direction).
     largest = F0
     for p in range(n):
@@ -1139,20 +1133,14 @@ def finish_substep(
     dt: wp.float64,
     max_penetration: wp.float64,
     max_speed: wp.float64,
-    fault: wp.array(dtype=wp.int32),
-    x: wp.array2d(dtype=wp.vec3d),
-    v: wp.array2d(dtype=wp.vec3d),
-    force: wp.array2d(dtype=wp.float32),
-    wall_qgap: wp.array2d(dtype=wp.float64),
-    wall_normal: wp.array2d(dtype=wp.vec3d),
-    wall_qpos: wp.array2d(dtype=wp.vec3d),
+    st: RodStateArrays,
 ):
     """Projection of excess penetration, velocities, contact forces and fault flags.
 
     `ch.gap`/`ch.normal` must have been re-queried at the solved positions.
     """
     e, p = wp.tid()
-    if p >= ch.info[e].count or ch.free[e, p] == 0 or fault[e] != 0:
+    if p >= ch.info[e].count or ch.free[e, p] == 0 or st.fault[e] != 0:
         return
     g = chain_node(p, ch.info[e].c_start, ch.info[e].c_count, ch.info[e].w_start, n_cath)
     q = ch.x[e, p]
@@ -1167,17 +1155,17 @@ def finish_substep(
     speed = wp.length(vel)
     lost = gap < F0 and wp.length(ch.normal[e, p]) < wp.float64(0.5)  # outside every wall's reach
     if not (speed <= max_speed) or lost:  # `not <=` catches NaN as well
-        fault[e] = 1
+        st.fault[e] = 1
         return
-    x[e, g] = q
-    v[e, g] = vel
-    force[e, g] = wp.float32(ch.fn[e, p])
-    wall_normal[e, g] = ch.normal[e, p]
-    wall_qpos[e, g] = ch.qpos[e, p]
-    wall_qgap[e, g] = ch.qgap[e, p]
+    st.x[e, g] = q
+    st.v[e, g] = vel
+    st.force[e, g] = wp.float32(ch.fn[e, p])
+    st.wall_normal[e, g] = ch.normal[e, p]
+    st.wall_qpos[e, g] = ch.qpos[e, p]
+    st.wall_qgap[e, g] = ch.qgap[e, p]
     if ch.projected[e, p] == 1:
-        wall_qpos[e, g] = q
-        wall_qgap[e, g] = -max_penetration
+        st.wall_qpos[e, g] = q
+        st.wall_qgap[e, g] = -max_penetration
 
 
 @wp.kernel
@@ -1214,14 +1202,7 @@ def place_along_route(
     route: wp.array2d(dtype=wp.vec3d),
     route_arc: wp.array2d(dtype=wp.float64),
     route_count: wp.array(dtype=wp.int32),
-    inserted: wp.array2d(dtype=wp.float64),
-    x: wp.array2d(dtype=wp.vec3d),
-    v: wp.array2d(dtype=wp.vec3d),
-    phi: wp.array2d(dtype=wp.float64),
-    force: wp.array2d(dtype=wp.float32),
-    node_class: wp.array2d(dtype=wp.int32),
-    wall_qgap: wp.array2d(dtype=wp.float64),
-    rest_turning: wp.array2d(dtype=wp.vec3d),
+    st: RodStateArrays,
 ):
     """Lay every inserted node of environment `env_ids[r]` on route r at its depth (straight past
     the route's end). Only the environments being reset are launched (dim = (resets, nodes))."""
@@ -1230,19 +1211,19 @@ def place_along_route(
     dev = int(0)
     if g >= md.n_cath:
         dev = 1
-    depth = md.node_s[g] - (md.lengths[dev] - inserted[e, dev])
-    v[e, g] = wp.vec3d(F0, F0, F0)
-    phi[e, g] = F0
-    force[e, g] = wp.float32(0.0)
-    node_class[e, g] = 2
-    wall_qgap[e, g] = UNKNOWN_GAP
-    rest_turning[e, g] = NO_REST_TURNING
+    depth = md.node_s[g] - (md.lengths[dev] - st.inserted[e, dev])
+    st.v[e, g] = wp.vec3d(F0, F0, F0)
+    st.phi[e, g] = F0
+    st.force[e, g] = wp.float32(0.0)
+    st.node_class[e, g] = 2
+    st.wall_qgap[e, g] = UNKNOWN_GAP
+    st.rest_turning[e, g] = NO_REST_TURNING
     m = route_count[r]
     if depth <= F0 or m < 2:
         return
     j = wp.clamp(upper_bound_row(route_arc, r, 0, m, depth) - 1, 0, m - 2)
     a = (depth - route_arc[r, j]) / (route_arc[r, j + 1] - route_arc[r, j])
-    x[e, g] = route[r, j] + (route[r, j + 1] - route[r, j]) * a
+    st.x[e, g] = route[r, j] + (route[r, j + 1] - route[r, j]) * a
 
 
 @wp.kernel
@@ -1291,19 +1272,15 @@ def refine_projection(
     iterations: int,
     max_penetration: wp.float64,
     dt: wp.float64,
-    fault: wp.array(dtype=wp.int32),
-    x: wp.array2d(dtype=wp.vec3d),
-    v: wp.array2d(dtype=wp.vec3d),
-    wall_qpos: wp.array2d(dtype=wp.vec3d),
-    wall_qgap: wp.array2d(dtype=wp.float64),
+    st: RodStateArrays,
 ):
     """Repeat the wall projection on the final positions: one first-order step can fall short on
     curved or blended walls, so re-query and project again until within `max_penetration`."""
     e, p = wp.tid()
-    if p >= ch.info[e].count or ch.free[e, p] == 0 or fault[e] != 0 or ch.projected[e, p] == 0:
+    if p >= ch.info[e].count or ch.free[e, p] == 0 or st.fault[e] != 0 or ch.projected[e, p] == 0:
         return
     g = chain_node(p, ch.info[e].c_start, ch.info[e].c_count, ch.info[e].w_start, n_cath)
-    q = x[e, g]
+    q = st.x[e, g]
     moved = int(0)
     for _ in range(iterations):
         r = sdf_eval(
@@ -1317,7 +1294,7 @@ def refine_projection(
         else:
             break
     if moved == 1:
-        x[e, g] = q
-        v[e, g] = (q - ch.x0[e, p]) / dt
-        wall_qpos[e, g] = q
-        wall_qgap[e, g] = -max_penetration
+        st.x[e, g] = q
+        st.v[e, g] = (q - ch.x0[e, p]) / dt
+        st.wall_qpos[e, g] = q
+        st.wall_qgap[e, g] = -max_penetration

@@ -57,7 +57,7 @@ docs/design.md. Units: mm, s, kg throughout (see `kernels/devices.py`).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 import warp as wp
@@ -205,9 +205,13 @@ class RodModel:
         return slice(0, self.n_cath) if dev == CATHETER else slice(self.n_cath, self.num_nodes)
 
 
-@dataclass
+@dataclass(frozen=True)
 class RodState:
-    """Time-varying arrays of a batch: positions, velocities, twist, inserted lengths, contact, faults."""
+    """Time-varying arrays of a batch: positions, velocities, twist, inserted lengths, contact, faults.
+
+    Frozen, so that `arrays`, the same arrays as one kernel record, can never go stale: the arrays
+    are written in place, never replaced.
+    """
 
     x: wp.array  # (E, nodes) vec3d, mm
     v: wp.array  # (E, nodes) vec3d, mm/s
@@ -221,6 +225,16 @@ class RodState:
     wall_qpos: wp.array  # (E, nodes) vec3d, that query point
     wall_normal: wp.array  # (E, nodes) vec3d, outward wall normal there
     rest_turning: wp.array  # (E, nodes) vec3d, last sub-step's rest turning vector (corotational damping)
+
+    def __post_init__(self) -> None:
+        record = K.RodStateArrays()
+        for name in K.RodStateArrays.vars:
+            setattr(record, name, getattr(self, "contact_force" if name == "force" else name))
+        object.__setattr__(self, "arrays", record)
+
+    def named(self) -> dict[str, wp.array]:
+        """Every array of the state, by field name."""
+        return {f.name: getattr(self, f.name) for f in fields(self)}
 
     @property
     def num_envs(self) -> int:
@@ -289,11 +303,7 @@ class RodScratch:
     rhs: wp.array
     settle_mask: wp.array
     saved_fault: wp.array
-    cr_diag: wp.array | None = None
-    cr_low: wp.array | None = None
-    cr_up: wp.array | None = None
-    cr_factor: wp.array | None = None
-    cr_rhs: wp.array | None = None
+    cr: PN.PairSystem | None = None  # the cyclic-reduction system (kernels.parallel_newton.PairSystem)
     cr_shrink: wp.array | None = None
     pf_rot: wp.array | None = None
     pf_rot_scan: wp.array | None = None
@@ -329,8 +339,10 @@ class RodScratch:
         }
         if config.linear_solver == "cyclic_reduction":  # 6x6 blocks of node pairs (parallel_newton.py)
             m = (n + 1) // 2
-            arrays |= several("cr_diag cr_low cr_up cr_factor", (m, e), PN.mat66d)
-            arrays |= {"cr_rhs": z((m, e), PN.vec6d), "cr_shrink": z(e, wp.float64)}
+            cr = PN.PairSystem()
+            for name, var in PN.PairSystem.vars.items():
+                setattr(cr, name, z((m, e), var.type.dtype))
+            arrays |= {"cr": cr, "cr_shrink": z(e, wp.float64)}
         if config.frames_solver == "parallel_scan":  # kernels/parallel_frames.py
             arrays |= several("pf_rot pf_rot_scan", (e, n), wp.quatd) | several("pf_grad pf_wire", (e, n), wp.vec2d)
             arrays |= {"pf_active": z((e, n), wp.vec2i), "pf_wire_node": z((e, n), wp.int32)}
@@ -489,14 +501,7 @@ class RodSolver:
                     wp.array(route, dtype=wp.vec3d, device=dev),
                     wp.array(arc, dtype=wp.float64, device=dev),
                     wp.array(count, dtype=wp.int32, device=dev),
-                    state.inserted,
-                    state.x,
-                    state.v,
-                    state.phi,
-                    state.contact_force,
-                    state.node_class,
-                    state.wall_qgap,
-                    state.rest_turning,
+                    state.arrays,
                 ],
                 device=dev,
             )
@@ -559,20 +564,11 @@ class RodSolver:
             dim=(e, md.num_nodes),
             inputs=[
                 md.params,
-                state.inserted,
-                state.base_roll,
+                state.arrays,
                 self.scratch.feed_vel,
                 self.scratch.chain.info,
-                state.fault,
                 scene.insertion_point,
                 scene.insertion_direction,
-                state.x,
-                state.v,
-                state.phi,
-                state.contact_force,
-                state.node_class,
-                state.wall_qgap,
-                state.rest_turning,
                 self.scratch.x_start,
             ],
             device=md.device,
@@ -619,26 +615,15 @@ class RodSolver:
         wp.launch(
             K.advance_inserted,
             dim=e,
-            inputs=[md.params, control.translation_mm_s, control.rotation_rad_s, dt64, state.fault],
-            outputs=[state.inserted, state.base_roll, self.scratch.feed_vel],
+            inputs=[md.params, control.translation_mm_s, control.rotation_rad_s, dt64, state.arrays],
+            outputs=[self.scratch.feed_vel],
             device=dev,
         )
         self._place(state, scene)
         wp.launch(
             K.gather_chain,
             dim=(e, n),
-            inputs=[
-                md.params,
-                state.inserted,
-                self.scratch.chain,
-                state.fault,
-                state.x,
-                state.v,
-                state.contact_force,
-                control.external_force,
-                self.scratch.x_start,
-            ],
-            outputs=[state.wall_qgap, state.wall_normal, state.wall_qpos],
+            inputs=[md.params, state.arrays, self.scratch.chain, control.external_force, self.scratch.x_start],
             device=dev,
         )
         self._frames_and_twist(state, scene)
@@ -653,8 +638,7 @@ class RodSolver:
             wp.launch(
                 K.fold_rest_turning_rate,
                 dim=(e, n),
-                inputs=[self.scratch.chain, state.fault, md.n_cath, wp.float64(beta / dt)],
-                outputs=[state.rest_turning],
+                inputs=[self.scratch.chain, state.arrays, md.n_cath, wp.float64(beta / dt)],
                 device=dev,
             )
         for iteration in range(cfg.newton_iterations):
@@ -671,13 +655,7 @@ class RodSolver:
                 dt64,
                 wp.float64(cfg.max_penetration_mm),
                 wp.float64(cfg.max_speed_mm_s),
-                state.fault,
-                state.x,
-                state.v,
-                state.contact_force,
-                state.wall_qgap,
-                state.wall_normal,
-                state.wall_qpos,
+                state.arrays,
             ],
             device=dev,
         )
@@ -694,11 +672,7 @@ class RodSolver:
                     3,
                     wp.float64(cfg.max_penetration_mm),
                     dt64,
-                    state.fault,
-                    state.x,
-                    state.v,
-                    state.wall_qpos,
-                    state.wall_qgap,
+                    state.arrays,
                 ],
                 device=dev,
             )
@@ -712,11 +686,9 @@ class RodSolver:
                 dim=e,
                 inputs=[
                     md.params,
-                    state.inserted,
+                    state.arrays,
                     self.scratch.chain,
                     scene.reference_normal,
-                    state.fault,
-                    state.phi,
                     self.scratch.tw_grad,
                     self.scratch.tw_hess,
                     self.scratch.tw_c,
@@ -740,7 +712,7 @@ class RodSolver:
             inputs=[chain, scene.reference_normal, fault, src],
             device=dev,
         )
-        rod = [md.params, state.inserted, chain, fault, state.phi]
+        rod = [md.params, state.arrays, chain]
         coupling = [self.scratch.pf_grad, self.scratch.pf_active, self.scratch.pf_wire_node, self.scratch.pf_wire]
         wp.launch(PF.pf_coupling, dim=(e, n), inputs=[*rod, *coupling], device=dev)
         wp.launch(
@@ -754,9 +726,7 @@ class RodSolver:
             dim=(e, 2),
             inputs=[
                 md.params,
-                state.inserted,
-                fault,
-                state.phi,
+                state.arrays,
                 self.scratch.tw_grad,
                 self.scratch.tw_hess,
                 self.scratch.tw_c,
@@ -786,38 +756,27 @@ class RodSolver:
                 device=dev,
             )
             return
-        m = self.scratch.cr_rhs.shape[0]
-        cr = [
-            self.scratch.cr_diag,
-            self.scratch.cr_low,
-            self.scratch.cr_up,
-            self.scratch.cr_factor,
-            self.scratch.cr_rhs,
-        ]
-        wp.launch(
-            PN.assemble_pairs,
-            dim=(e, m),
-            inputs=[sc.chain, state.fault, sp, md.params, *cr[:2], sc.cr_rhs],
-            device=dev,
-        )
+        cr = sc.cr
+        m = cr.rhs.shape[0]
+        wp.launch(PN.assemble_pairs, dim=(e, m), inputs=[sc.chain, state.fault, sp, md.params, cr], device=dev)
         stride = 1
         while 2 * stride <= m:
-            wp.launch(PN.cr_reduce, dim=(e, m), inputs=[stride, m, state.fault, *cr], device=dev)
+            wp.launch(PN.cr_reduce, dim=(e, m), inputs=[stride, m, state.fault, cr], device=dev)
             stride *= 2
         while stride >= 1:
-            wp.launch(PN.cr_substitute, dim=(e, m), inputs=[stride, m, state.fault, *cr], device=dev)
+            wp.launch(PN.cr_substitute, dim=(e, m), inputs=[stride, m, state.fault, cr], device=dev)
             stride //= 2
         wp.launch(
             PN.newton_shrink,
             dim=e,
-            inputs=[sc.chain, state.fault, sp.max_step, sc.cr_rhs],
-            outputs=[self.scratch.cr_shrink],
+            inputs=[sc.chain, state.fault, sp.max_step, cr.rhs],
+            outputs=[sc.cr_shrink],
             device=dev,
         )
         wp.launch(
             PN.apply_newton_step,
             dim=(e, self.model.num_nodes),
-            inputs=[sc.chain, state.fault, sp.contact_stiffness, sc.cr_rhs, sc.cr_shrink],
+            inputs=[sc.chain, state.fault, sp.contact_stiffness, cr.rhs, sc.cr_shrink],
             device=dev,
         )
 

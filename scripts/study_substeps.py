@@ -74,14 +74,14 @@ def one_step_states(substeps: list[int], num_envs: int, pushes: int, seed: int, 
         td["action"] = action
         td = env.step(td)["next"]
     sim = env.sim
-    saved = {name: arr.numpy().copy() for name, arr in vars(sim.state).items()}
+    saved = {name: arr.numpy().copy() for name, arr in sim.state.named().items()}
     a64 = action.to(torch.float64)
     translation = a64[:, [0, 2]] * env.config.translation_limit_mm_s
     rotation = a64[:, [1, 3]] * math.radians(env.config.rotation_limit_deg_s)
     before = sim.wire_tip().cpu().clone()
     out = {}
     for s in substeps:
-        for name, arr in vars(sim.state).items():
+        for name, arr in sim.state.named().items():
             arr.assign(saved[name])
         sim.solver.config = dataclasses.replace(sim.solver.config, substeps=s)
         sim.step(translation, rotation, env.config.dt)

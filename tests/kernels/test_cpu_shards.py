@@ -54,7 +54,7 @@ def _run(threads: int, graphs: bool) -> tuple[dict[str, np.ndarray], np.ndarray,
             mask = torch.zeros(NUM_ENVS, 1, dtype=torch.bool)
             mask[list(RESET_ENVS)] = True
             env.reset(TensorDict({"_reset": mask}, batch_size=[NUM_ENVS]))
-    state = {name: value.numpy().copy() for name, value in vars(sim.state).items()}
+    state = {name: value.numpy().copy() for name, value in sim.state.named().items()}
     solvers = [sub for _, _, sub in sim.solver.parts]
     recorded = [len(sub.graphs) for sub in solvers]
     # One graph each for the step and the settle, per solver: the steps replayed, not ran eagerly.
@@ -156,5 +156,5 @@ def test_sharded_substeps_without_walls_are_bitwise_the_unsharded_ones(monkeypat
         control.rotation_rad_s.assign(np.tile([0.5, -1.0], (num_envs, 1)))
         for _ in range(3):
             solver.substep(state, control, scene, 1.0 / 75.0)
-        results.append({name: _bits(value.numpy()) for name, value in vars(state).items()})
+        results.append({name: _bits(value.numpy()) for name, value in state.named().items()})
     assert results[0] == results[1]

@@ -55,16 +55,11 @@ def test_cyclic_reduction_solves_the_sequential_system():
     _push(env, env.reset(), 3)
     solver, fault = env.sim.solver, env.sim.state.fault
     sc = solver.scratch
-    e, m = solver.num_envs, sc.cr_rhs.shape[0]
+    e, m = solver.num_envs, sc.cr.rhs.shape[0]
     md = solver.model
     sp = newton_params(solver.config, 1.0 / 75.0, solver.config.stiffness_damping_s)
-    wp.launch(
-        PN.assemble_pairs,
-        dim=(e, m),
-        inputs=[sc.chain, fault, sp, md.params, sc.cr_diag, sc.cr_low],
-        outputs=[sc.cr_rhs],
-    )
-    diag, low, rhs = sc.cr_diag.numpy(), sc.cr_low.numpy(), sc.cr_rhs.numpy()
+    wp.launch(PN.assemble_pairs, dim=(e, m), inputs=[sc.chain, fault, sp, md.params, sc.cr])
+    diag, low, rhs = sc.cr.diag.numpy(), sc.cr.low.numpy(), sc.cr.rhs.numpy()
     dense_x = []
     for env_i in range(e):
         a = np.zeros((6 * m, 6 * m))
@@ -76,15 +71,14 @@ def test_cyclic_reduction_solves_the_sequential_system():
         assert np.array_equal(a, a.T), f"env {env_i}: the paired system is not symmetric"
         assert np.linalg.eigvalsh(a).min() > 0, f"env {env_i}: the paired system is not positive definite"
         dense_x.append(np.linalg.solve(a, rhs[:, env_i].reshape(-1)))
-    cr = [sc.cr_diag, sc.cr_low, sc.cr_up, sc.cr_factor, sc.cr_rhs]
     stride = 1
     while 2 * stride <= m:
-        wp.launch(PN.cr_reduce, dim=(e, m), inputs=[stride, m, fault, *cr])
+        wp.launch(PN.cr_reduce, dim=(e, m), inputs=[stride, m, fault, sc.cr])
         stride *= 2
     while stride >= 1:
-        wp.launch(PN.cr_substitute, dim=(e, m), inputs=[stride, m, fault, *cr])
+        wp.launch(PN.cr_substitute, dim=(e, m), inputs=[stride, m, fault, sc.cr])
         stride //= 2
-    cr_x = sc.cr_rhs.numpy().transpose(1, 0, 2).reshape(e, -1)
+    cr_x = sc.cr.rhs.numpy().transpose(1, 0, 2).reshape(e, -1)
     no_trust_region = newton_params(solver.config, 1.0 / 75.0, solver.config.stiffness_damping_s, max_step_mm=1e30)
     wp.launch(
         K.assemble_and_solve,
@@ -133,9 +127,7 @@ def test_parallel_frames_match_the_sequential_kernel():
     state.phi.assign(phi0)
     md, e, n = solver.model, solver.num_envs, solver.model.num_nodes
     coupling = [sc.pf_grad, sc.pf_active, sc.pf_wire_node, sc.pf_wire]
-    wp.launch(
-        PF.pf_coupling, dim=(e, n), inputs=[md.params, state.inserted, sc.chain, state.fault, state.phi, *coupling]
-    )
+    wp.launch(PF.pf_coupling, dim=(e, n), inputs=[md.params, state.arrays, sc.chain, *coupling])
     wp.launch(
         PF.pf_gather_twist,
         dim=(e, n),
@@ -153,14 +145,14 @@ def test_one_step_matches_the_sequential_solver(options):
     env = _env(cpu_graphs=False, **options)  # graphs off: no recorded graph replays a switched path
     sim = env.sim
     _push(env, env.reset(), 2)
-    saved = {name: arr.numpy().copy() for name, arr in vars(sim.state).items()}
+    saved = {name: arr.numpy().copy() for name, arr in sim.state.named().items()}
     action = torch.tensor([[40.0, 20.0]] * env.batch_size[0], dtype=torch.float64)
     spin = torch.tensor([[0.0, 1.0]] * env.batch_size[0], dtype=torch.float64)
     parallel_config = sim.solver.config
     sequential_config = dataclasses.replace(parallel_config, linear_solver="sequential", frames_solver="sequential")
     x = {}
     for name, config in (("parallel", parallel_config), ("sequential", sequential_config)):
-        for field, arr in vars(sim.state).items():
+        for field, arr in sim.state.named().items():
             arr.assign(saved[field])
         sim.solver.config = config
         sim.step(action, spin, env.config.dt)
