@@ -61,14 +61,7 @@ class TdMpc2Agent(Agent):
         self.planner = MPPIPlanner(
             self.model,
             action_dim,
-            horizon=cfg.horizon,
-            iterations=cfg.iterations,
-            num_samples=cfg.num_samples,
-            num_elites=cfg.num_elites,
-            num_pi_trajs=cfg.num_pi_trajs,
-            min_std=cfg.min_std,
-            max_std=cfg.max_std,
-            temperature=cfg.temperature,
+            **cfg.planning,
             max_envs=cfg.max_plan_envs,
             compile_options=cfg.compile_options,
         )

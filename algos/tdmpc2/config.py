@@ -163,6 +163,12 @@ class TdMpc2Config:
         frac = self.episode_length / 5.0
         return float(min(max((frac - 1.0) / frac, self.discount_min), self.discount_max))
 
+    @property
+    def planning(self) -> dict[str, int | float]:
+        """The MPPI planner's settings, under the keyword names both our planner and torchrl's take."""
+        names = "horizon iterations num_samples num_elites num_pi_trajs min_std max_std temperature"
+        return {name: getattr(self, name) for name in names.split()}
+
     def to_dict(self) -> dict:
         return asdict(self)
 

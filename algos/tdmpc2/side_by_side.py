@@ -117,20 +117,7 @@ class TorchRLPort:
             **common,
         )
         discount = cfg.resolved_discount
-        self.planner = TdMpc2Planner(
-            world,
-            prior,
-            q_ensemble,
-            horizon=cfg.horizon,
-            discount=discount,
-            num_samples=cfg.num_samples,
-            num_elites=cfg.num_elites,
-            num_pi_trajs=cfg.num_pi_trajs,
-            iterations=cfg.iterations,
-            min_std=cfg.min_std,
-            max_std=cfg.max_std,
-            temperature=cfg.temperature,
-        )
+        self.planner = TdMpc2Planner(world, prior, q_ensemble, discount=discount, **cfg.planning)
         self.policy = self.planner  # in training mode: exploration noise, as ours explores
         self.loss = TdMpc2Loss(
             world,
