@@ -38,8 +38,33 @@ def random_sequences(batch: int, rows: int, device: torch.device, multitask: boo
     return TensorDict(data, [batch, rows]).to(device)
 
 
-class Ours:
+class _Contender:
+    """What both sides share: acting inputs and update batches of their shapes (`multitask`: with task ids)."""
+
+    multitask: bool
+    device: torch.device
+    batch_size: int
+    sequence_length: int
+
+    def acting_input(self, num_envs: int) -> TensorDict:
+        """What the collector hands the policy: observations, tasks, episode flags, carried state."""
+        data = {
+            "observation": torch.randn(num_envs, OBS_DIM),
+            "is_init": torch.zeros(num_envs, 1, dtype=torch.bool),
+        }
+        if self.multitask:
+            data["task_index"] = torch.randint(0, NUM_TASKS, (num_envs,))
+        td = TensorDict(data, [num_envs]).to(self.device)
+        return td.update(self.primer.primers.zero((num_envs,)).to(self.device))
+
+    def update_batch(self) -> TensorDict:
+        return random_sequences(self.batch_size, self.sequence_length, self.device, multitask=self.multitask)
+
+
+class Ours(_Contender):
     """algos/tdmpc2: multi-task, LSTM embedder, termination head, batched MPPI (eager or compiled)."""
+
+    multitask = True
 
     def __init__(self, cfg: TdMpc2Config, device: torch.device, batch_size: int) -> None:
         self.name = "ours+compile" if cfg.compile else "ours"
@@ -51,27 +76,14 @@ class Ours:
         self.device, self.batch_size = device, batch_size
         self.num_parameters = sum(p.numel() for p in self.agent.model.parameters() if p.requires_grad)
 
-    def acting_input(self, num_envs: int) -> TensorDict:
-        """What the collector hands the policy: observations, tasks, episode flags, carried state."""
-        td = TensorDict(
-            {
-                "observation": torch.randn(num_envs, OBS_DIM),
-                "task_index": torch.randint(0, NUM_TASKS, (num_envs,)),
-                "is_init": torch.zeros(num_envs, 1, dtype=torch.bool),
-            },
-            [num_envs],
-        ).to(self.device)
-        return td.update(self.primer.primers.zero((num_envs,)).to(self.device))
-
-    def update_batch(self) -> TensorDict:
-        return random_sequences(self.batch_size, self.sequence_length, self.device, multitask=True)
-
     def update(self, batch: TensorDict) -> None:
         self.agent.update(batch)
 
 
-class TorchRLPort:
+class TorchRLPort(_Contender):
     """torchrl 0.15's TD-MPC2 (torchrl.objectives.tdmpc2, modules.planners, models), as its trainer builds it."""
+
+    multitask = False  # torchrl's TD-MPC2 port is single-task
 
     name = "torchrl"
     warmup = 1
@@ -158,19 +170,6 @@ class TorchRLPort:
         self.device, self.batch_size = device, batch_size
         modules = (world, prior, q_ensemble)
         self.num_parameters = sum(p.numel() for m in modules for p in m.parameters() if p.requires_grad)
-
-    def acting_input(self, num_envs: int) -> TensorDict:
-        td = TensorDict(
-            {
-                "observation": torch.randn(num_envs, OBS_DIM),
-                "is_init": torch.zeros(num_envs, 1, dtype=torch.bool),
-            },
-            [num_envs],
-        ).to(self.device)
-        return td.update(self.primer.primers.zero((num_envs,)).to(self.device))
-
-    def update_batch(self) -> TensorDict:
-        return random_sequences(self.batch_size, self.sequence_length, self.device, multitask=False)
 
     def update(self, batch: TensorDict) -> None:
         self.stepper.step(self.trainer, batch.to(self.device))

@@ -7,28 +7,15 @@ from torchrl.envs import InitTracker, TransformedEnv
 from algos.evaluation import RandomPolicy
 from algos.replay import make_replay_buffer, sample_sequences, transitions_for_replay
 from algos.tdmpc2.agent import TdMpc2Agent
-from algos.tdmpc2.config import TdMpc2Config
 from envs.config import EnvConfig
 from envs.thrombonav_env import ACTION_DIM, NUM_TASKS, OBS_DIM, ThromboNavEnv
+from tests.algos.tdmpc2_configs import small_tdmpc2
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")  # tests/algos/conftest.py
 
 
 def small_config(**kw):
-    base = dict(
-        model_size="1M",
-        enc_dim=64,
-        mlp_dim=64,
-        latent_dim=32,
-        task_dim=8,
-        burn_in=2,
-        num_samples=64,
-        num_elites=8,
-        num_pi_trajs=8,
-        iterations=3,
-        episode_length=30,
-    )
-    return TdMpc2Config(**{**base, **kw})
+    return small_tdmpc2(width=64, iterations=3, **{"episode_length": 30, **kw})
 
 
 def make_env(agent, num_envs, task="A1", max_steps=30, seed=0):

@@ -5,9 +5,9 @@ import torch
 from tensordict import TensorDict
 
 from algos.tdmpc2.agent import TdMpc2Agent
-from algos.tdmpc2.config import TdMpc2Config
 from algos.tdmpc2.math import two_hot_inv
 from algos.tdmpc2.world_model import WorldModel
+from tests.algos.tdmpc2_configs import small_tdmpc2
 
 OBS, ACT, TASKS = 30, 4, 5
 
@@ -16,19 +16,7 @@ pytestmark = pytest.mark.usefixtures("one_torch_thread")  # tests/algos/conftest
 
 
 def tiny_config(**kw):
-    base = dict(
-        model_size="1M",
-        enc_dim=32,
-        mlp_dim=32,
-        latent_dim=16,
-        task_dim=8,
-        burn_in=2,
-        num_samples=32,
-        num_elites=4,
-        num_pi_trajs=4,
-        iterations=2,
-    )
-    return TdMpc2Config(**{**base, **kw})
+    return small_tdmpc2(width=32, iterations=2, **kw)
 
 
 def toy_batch(cfg, num=32, seed=0):
