@@ -155,3 +155,17 @@ def time_training_phases(
         steps += collected[0].numel()
     collector.shutdown(close_env=False)
     return PhaseTimes(steps, batches * updates_per_batch, collect_s, store_s, update_s, first_batch_s)
+
+
+def time_agent_phases(env, agent, buffer, **options) -> PhaseTimes:
+    """`time_training_phases` for an `algos.agent.Agent`: its exploring policy, its update and its
+    sequence shape; `options` are the rest of `time_training_phases`' keywords."""
+    return time_training_phases(
+        env,
+        agent.policy(explore=True),
+        buffer,
+        agent.update,
+        sequence_length=agent.sequence_length,
+        replay_keys=agent.recurrent_keys,
+        **options,
+    )

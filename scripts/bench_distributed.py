@@ -19,7 +19,7 @@ from pathlib import Path
 
 import torch
 
-from algos.benchmarking import barrier_clock, time_training_phases
+from algos.benchmarking import barrier_clock, time_agent_phases
 from algos.distributed.group import init_data_parallel
 from algos.distributed.launching import launch_local
 from algos.registry import make_agent
@@ -50,13 +50,10 @@ def bench_rank(options: dict) -> dict:
             max(num_envs * steps * 2, num_envs * sequence_length), num_envs, sequence_length, options["batch_size"]
         )
         dp.wrap(agent)
-        phases = time_training_phases(
+        phases = time_agent_phases(
             env,
-            agent.policy(explore=True),
+            agent,  # its first, untimed update also makes DDP's first bucket rebuild
             buffer,
-            agent.update,  # the first, untimed update also makes DDP's first bucket rebuild
-            sequence_length=sequence_length,
-            replay_keys=agent.recurrent_keys,
             steps_per_env=steps,
             updates_per_batch=options["updates"],
             warmup_updates=1,

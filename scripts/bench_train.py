@@ -20,7 +20,7 @@ import json
 
 import torch
 
-from algos.benchmarking import time_training_phases, wall_clock
+from algos.benchmarking import time_agent_phases, wall_clock
 from algos.registry import make_agent
 from algos.replay import make_replay_buffer, replay_device_for, sample_sequences
 from algos.training import compose_config, env_config_from_config, make_env
@@ -42,13 +42,10 @@ def measure(agent, env, args, batch_size: int, device: torch.device, replay_sett
     print(note)
     buffer = make_replay_buffer(capacity, num_envs, agent.sequence_length, batch_size, device=replay_device)
     clock = wall_clock(device)
-    phases = time_training_phases(
+    phases = time_agent_phases(
         env,
-        agent.policy(explore=True),
+        agent,
         buffer,
-        agent.update,
-        sequence_length=agent.sequence_length,
-        replay_keys=agent.recurrent_keys,
         steps_per_env=args.steps,
         updates_per_batch=args.updates,
         warmup_updates=WARMUP_UPDATES,

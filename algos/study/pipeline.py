@@ -75,6 +75,14 @@ def _episode_rules(stage) -> dict[str, tuple[bool, str]]:
     }
 
 
+def _budget_rules(stage) -> dict[str, tuple[bool, str]]:
+    """Checks shared by the training stages: their step and wall-clock budgets."""
+    return {
+        "total_steps": (_int_at_least(stage.total_steps, 1), "an int >= 1"),
+        "time_limit_s": (_time_limit_ok(stage.time_limit_s), "null or a number > 0"),
+    }
+
+
 @dataclass(frozen=True)
 class SingleTaskStage:
     """Stage 1: one agent per task."""
@@ -86,15 +94,8 @@ class SingleTaskStage:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "overrides", tuple(self.overrides))
-        _check(
-            "single_task",
-            {
-                "algo": (self.algo in available_algorithms(), f"one of {available_algorithms()}"),
-                "total_steps": (_int_at_least(self.total_steps, 1), "an int >= 1"),
-                "time_limit_s": (_time_limit_ok(self.time_limit_s), "null or a number > 0"),
-            },
-            self,
-        )
+        algo_rule = {"algo": (self.algo in available_algorithms(), f"one of {available_algorithms()}")}
+        _check("single_task", {**algo_rule, **_budget_rules(self)}, self)
 
 
 @dataclass(frozen=True)
@@ -136,8 +137,7 @@ class MultiTaskStage:
                     len(self.algos) >= 1 and len(set(self.algos)) == len(self.algos) and set(self.algos) <= set(valid),
                     f"a list of different algorithms of {valid}",
                 ),
-                "total_steps": (_int_at_least(self.total_steps, 1), "an int >= 1"),
-                "time_limit_s": (_time_limit_ok(self.time_limit_s), "null or a number > 0"),
+                **_budget_rules(self),
                 "store_recurrent_state": (isinstance(self.store_recurrent_state, bool), "true or false"),
                 "overrides": (set(self.overrides) <= set(self.algos), f"keyed by algorithms of {list(self.algos)}"),
             },

@@ -11,7 +11,7 @@ import math
 import pytest
 import torch
 
-from algos.benchmarking import PhaseTimes, time_training_phases, timed_calls, wall_clock
+from algos.benchmarking import PhaseTimes, time_agent_phases, timed_calls, wall_clock
 from algos.registry import make_agent
 from algos.replay import make_replay_buffer
 from algos.tdmpc2.config import TdMpc2Config
@@ -49,13 +49,10 @@ def test_training_phases_time_a_real_collect_and_update_loop():
     env = make_env(env_config_from_config(cfg), 2, "cpu", 0, agent)
     steps = agent.sequence_length + 1
     buffer = make_replay_buffer(4 * 2 * steps, 2, agent.sequence_length, 4)
-    phases = time_training_phases(
+    phases = time_agent_phases(
         env,
-        agent.policy(explore=True),
+        agent,
         buffer,
-        agent.update,
-        sequence_length=agent.sequence_length,
-        replay_keys=agent.recurrent_keys,
         steps_per_env=steps,
         updates_per_batch=2,
         batches=2,
