@@ -32,6 +32,7 @@ from kernels.rod_kernels import (
     ChainInfo,
     RodParams,
     RodStateArrays,
+    TwistSystem,
     chain_node,
     rest_turning,
     twist_coupling,
@@ -40,6 +41,17 @@ from kernels.rod_kernels import (
 )
 
 wp.set_module_options({"enable_backward": False})
+
+
+@wp.struct
+class HingeCoupling:
+    """Each hinge's pull on the roll, (E, chain position): what `pf_gather_twist` sums per device node."""
+
+    grad: wp.array2d(dtype=wp.vec2d)  # (gradient drop, Hessian) for the hinge's own device node
+    active: wp.array2d(dtype=wp.vec2i)  # 1 where the own-node and the guidewire pull exist
+    wire_node: wp.array2d(dtype=wp.int32)  # the guidewire node of the second pull
+    wire: wp.array2d(dtype=wp.vec2d)  # (gradient drop, Hessian) for that guidewire node
+
 
 #: Below this cosine between consecutive tangents the chain folds back: no minimal rotation exists
 #: and the frame is carried unchanged, as `rod_kernels.transport` does.
@@ -125,18 +137,15 @@ def pf_coupling(
     md: RodParams,
     st: RodStateArrays,
     ch: Chain,
-    cp_grad: wp.array2d(dtype=wp.vec2d),
-    cp_active: wp.array2d(dtype=wp.vec2i),
-    cp_wire_node: wp.array2d(dtype=wp.int32),
-    cp_wire: wp.array2d(dtype=wp.vec2d),
+    cp: HingeCoupling,
 ):
     """Hinge p's pull on the roll: (gradient drop, Hessian) for its own device node and its guidewire node."""
     e, p = wp.tid()
     if st.fault[e] != 0:
         return
     n = ch.info[e].count
-    cp_active[e, p] = wp.vec2i(0, 0)
-    cp_wire_node[e, p] = -1
+    cp.active[e, p] = wp.vec2i(0, 0)
+    cp.wire_node[e, p] = -1
     if p < 1 or p >= n - 1:
         return
     g = chain_node(p, ch.info[e].c_start, ch.info[e].c_count, ch.info[e].w_start, md.n_cath)
@@ -144,10 +153,10 @@ def pf_coupling(
     grad_c, hess_c, active_c, wnode, grad_w, hess_w, active_w, jw = twist_coupling(
         e, p, g, md, ch.info[e].c_count, ch.info[e].first_free, st, ch, jw
     )
-    cp_grad[e, p] = wp.vec2d(grad_c, hess_c)
-    cp_active[e, p] = wp.vec2i(active_c, active_w)
-    cp_wire_node[e, p] = wnode  # kept where inactive too: the search needs the whole ordered sequence
-    cp_wire[e, p] = wp.vec2d(grad_w, hess_w)
+    cp.grad[e, p] = wp.vec2d(grad_c, hess_c)
+    cp.active[e, p] = wp.vec2i(active_c, active_w)
+    cp.wire_node[e, p] = wnode  # kept where inactive too: the search needs the whole ordered sequence
+    cp.wire[e, p] = wp.vec2d(grad_w, hess_w)
 
 
 @wp.func
@@ -170,12 +179,8 @@ def pf_gather_twist(
     n_cath: int,
     chain_info: wp.array(dtype=ChainInfo),
     fault: wp.array(dtype=wp.int32),
-    cp_grad: wp.array2d(dtype=wp.vec2d),
-    cp_active: wp.array2d(dtype=wp.vec2i),
-    cp_wire_node: wp.array2d(dtype=wp.int32),
-    cp_wire: wp.array2d(dtype=wp.vec2d),
-    tw_grad: wp.array2d(dtype=wp.float64),
-    tw_hess: wp.array2d(dtype=wp.float64),
+    cp: HingeCoupling,
+    tw: TwistSystem,
 ):
     """Twist gradient and Hessian of device node j: its hinges' pulls, summed in chain order.
 
@@ -194,34 +199,31 @@ def pf_gather_twist(
     if j < n_cath:
         p = j - c_start
         if p >= 1 and p < c_count and p < n - 1:
-            if cp_active[e, p][0] == 1:
-                grad = grad - cp_grad[e, p][0]
-                hess = hess + cp_grad[e, p][1]
+            if cp.active[e, p][0] == 1:
+                grad = grad - cp.grad[e, p][0]
+                hess = hess + cp.grad[e, p][1]
     else:
-        p = first_hinge_at_or_after(cp_wire_node, e, 1, n - 1, j)
-        while p < n - 1 and cp_wire_node[e, p] == j:
-            if cp_active[e, p][1] == 1:
-                grad = grad - cp_wire[e, p][0]
-                hess = hess + cp_wire[e, p][1]
+        p = first_hinge_at_or_after(cp.wire_node, e, 1, n - 1, j)
+        while p < n - 1 and cp.wire_node[e, p] == j:
+            if cp.active[e, p][1] == 1:
+                grad = grad - cp.wire[e, p][0]
+                hess = hess + cp.wire[e, p][1]
             p += 1
-    tw_grad[e, j] = grad
-    tw_hess[e, j] = hess
+    tw.grad[e, j] = grad
+    tw.hess[e, j] = hess
 
 
 @wp.kernel
 def pf_twist_solve(
     md: RodParams,
     st: RodStateArrays,
-    tw_grad: wp.array2d(dtype=wp.float64),
-    tw_hess: wp.array2d(dtype=wp.float64),
-    tw_c: wp.array2d(dtype=wp.float64),
-    tw_d: wp.array2d(dtype=wp.float64),
+    tw: TwistSystem,
 ):
     """One projected-Newton twist step per (environment, device)."""
     e, dev = wp.tid()
     if st.fault[e] != 0:
         return
-    twist_newton_step(e, dev, md, st, tw_grad, tw_hess, tw_c, tw_d)
+    twist_newton_step(e, dev, md, st, tw)
 
 
 @wp.kernel

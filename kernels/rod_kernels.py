@@ -112,6 +112,17 @@ class Chain:
 
 
 @wp.struct
+class TwistSystem:
+    """One projected-Newton step of the twist chains, (E, nodes): gradient, Hessian and the tridiagonal
+    solve's scratch (`RodScratch.twist`)."""
+
+    grad: wp.array2d(dtype=wp.float64)
+    hess: wp.array2d(dtype=wp.float64)
+    c: wp.array2d(dtype=wp.float64)  # Thomas algorithm: modified super-diagonal
+    d: wp.array2d(dtype=wp.float64)  # Thomas algorithm: modified right-hand side
+
+
+@wp.struct
 class NewtonParams:
     """Scalars of one Newton sub-step: time step, contact, friction and damping settings."""
 
@@ -602,10 +613,7 @@ def twist_newton_step(
     dev: int,
     md: RodParams,
     st: RodStateArrays,
-    tw_grad: wp.array2d(dtype=wp.float64),
-    tw_hess: wp.array2d(dtype=wp.float64),
-    tw_c: wp.array2d(dtype=wp.float64),
-    tw_d: wp.array2d(dtype=wp.float64),
+    tw: TwistSystem,
 ):
     """One projected-Newton step of one device's twist chain (tridiagonal, Thomas algorithm), in place in `st.phi`."""
     lo, hi = device_range(dev, md)
@@ -617,23 +625,23 @@ def twist_newton_step(
             k_next = F0
             if j < hi - 1:
                 k_next = md.edge_GJ[j] / (md.node_s[j + 1] - md.node_s[j])
-            grad = k_prev * (st.phi[e, j] - st.phi[e, j - 1]) + tw_grad[e, j]
+            grad = k_prev * (st.phi[e, j] - st.phi[e, j - 1]) + tw.grad[e, j]
             if j < hi - 1:
                 grad = grad - k_next * (st.phi[e, j + 1] - st.phi[e, j])
-            diag = k_prev + k_next + wp.max(tw_hess[e, j], F0)
+            diag = k_prev + k_next + wp.max(tw.hess[e, j], F0)
             sub = -k_prev
             cp_prev = F0
             dp_prev = F0
             if j > j0:
-                cp_prev = tw_c[e, j - 1]
-                dp_prev = tw_d[e, j - 1]
+                cp_prev = tw.c[e, j - 1]
+                dp_prev = tw.d[e, j - 1]
             denom = diag - sub * cp_prev
-            tw_c[e, j] = -k_next / denom
-            tw_d[e, j] = (-grad - sub * dp_prev) / denom
+            tw.c[e, j] = -k_next / denom
+            tw.d[e, j] = (-grad - sub * dp_prev) / denom
         step = F0
         for jj in range(hi - j0):
             j = hi - 1 - jj
-            step = tw_d[e, j] - tw_c[e, j] * step
+            step = tw.d[e, j] - tw.c[e, j] * step
             st.phi[e, j] = st.phi[e, j] + step
 
 
@@ -681,10 +689,7 @@ def frames_and_twist(
     st: RodStateArrays,
     ch: Chain,
     ref_normal: wp.array(dtype=wp.vec3d),
-    tw_grad: wp.array2d(dtype=wp.float64),
-    tw_hess: wp.array2d(dtype=wp.float64),
-    tw_c: wp.array2d(dtype=wp.float64),
-    tw_d: wp.array2d(dtype=wp.float64),
+    tw: TwistSystem,
 ):
     """Bishop frames along the chain, one Newton step of the quasi-static twist, then rest turning vectors."""
     e = wp.tid()
@@ -707,8 +712,8 @@ def frames_and_twist(
         ch.d1[e, p] = d1
         t_prev = t
     for g in range(n_tot):
-        tw_grad[e, g] = F0
-        tw_hess[e, g] = F0
+        tw.grad[e, g] = F0
+        tw.hess[e, g] = F0
     # Twist coupling: the rest curvature of a device pulls its roll toward the current bending plane.
     jw = md.n_cath
     for p in range(1, n - 1):
@@ -717,13 +722,13 @@ def frames_and_twist(
             e, p, g, md, c_count, first_free, st, ch, jw
         )
         if active_c == 1:
-            tw_grad[e, g] = tw_grad[e, g] - grad_c
-            tw_hess[e, g] = tw_hess[e, g] + hess_c
+            tw.grad[e, g] = tw.grad[e, g] - grad_c
+            tw.hess[e, g] = tw.hess[e, g] + hess_c
         if active_w == 1:
-            tw_grad[e, wnode] = tw_grad[e, wnode] - grad_w
-            tw_hess[e, wnode] = tw_hess[e, wnode] + hess_w
+            tw.grad[e, wnode] = tw.grad[e, wnode] - grad_w
+            tw.hess[e, wnode] = tw.hess[e, wnode] + hess_w
     for dev in range(2):
-        twist_newton_step(e, dev, md, st, tw_grad, tw_hess, tw_c, tw_d)
+        twist_newton_step(e, dev, md, st, tw)
     # Combined stiffness and rest turning vector at every interior chain node.
     for p in range(n):
         ch.B[e, p] = F0

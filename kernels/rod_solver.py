@@ -293,10 +293,7 @@ class RodScratch:
     chain: K.Chain  # the chain arrays (kernels.rod_kernels.Chain)
     feed_vel: wp.array
     x_start: wp.array
-    tw_grad: wp.array
-    tw_hess: wp.array
-    tw_c: wp.array
-    tw_d: wp.array
+    twist: K.TwistSystem  # the twist step's arrays (kernels.rod_kernels.TwistSystem)
     diag: wp.array
     sub1: wp.array
     sub2: wp.array
@@ -307,10 +304,7 @@ class RodScratch:
     cr_shrink: wp.array | None = None
     pf_rot: wp.array | None = None
     pf_rot_scan: wp.array | None = None
-    pf_grad: wp.array | None = None
-    pf_wire: wp.array | None = None
-    pf_active: wp.array | None = None
-    pf_wire_node: wp.array | None = None
+    pf_coupling: PF.HingeCoupling | None = None  # the hinges' pulls on the roll (parallel_frames.HingeCoupling)
 
     @classmethod
     def allocate(cls, model: RodModel, num_envs: int, config: RodSolverConfig) -> RodScratch:
@@ -322,14 +316,18 @@ class RodScratch:
         def several(names: str, shape, dtype) -> dict[str, wp.array]:
             return {name: z(shape, dtype) for name in names.split()}
 
-        chain = K.Chain()  # every array the record declares: (E,) when one-dimensional, else (E, nodes)
-        for name, var in K.Chain.vars.items():
-            setattr(chain, name, z(e if var.type.ndim == 1 else (e, n), var.type.dtype))
+        def record(struct, shape):  # every array the record declares, zeroed: (E,) if one-dimensional
+            instance = struct()
+            for name, var in struct.vars.items():
+                setattr(instance, name, z(e if var.type.ndim == 1 else shape, var.type.dtype))
+            return instance
+
+        chain = record(K.Chain, (e, n))
         arrays = {
             "chain": chain,
             "feed_vel": z((e, 2), wp.float64),
             "x_start": z((e, n), wp.vec3d),  # node positions before each sub-step's placement
-            **several("tw_grad tw_hess tw_c tw_d", (e, n), wp.float64),
+            "twist": record(K.TwistSystem, (e, n)),
             # The per-environment solve runs one thread per environment, so its blocks and right-hand
             # side put the environment index last: a warp's 32 threads then read and write consecutive
             # blocks (coalesced on CUDA) at every step of the factorisation.
@@ -339,13 +337,10 @@ class RodScratch:
         }
         if config.linear_solver == "cyclic_reduction":  # 6x6 blocks of node pairs (parallel_newton.py)
             m = (n + 1) // 2
-            cr = PN.PairSystem()
-            for name, var in PN.PairSystem.vars.items():
-                setattr(cr, name, z((m, e), var.type.dtype))
-            arrays |= {"cr": cr, "cr_shrink": z(e, wp.float64)}
+            arrays |= {"cr": record(PN.PairSystem, (m, e)), "cr_shrink": z(e, wp.float64)}
         if config.frames_solver == "parallel_scan":  # kernels/parallel_frames.py
-            arrays |= several("pf_rot pf_rot_scan", (e, n), wp.quatd) | several("pf_grad pf_wire", (e, n), wp.vec2d)
-            arrays |= {"pf_active": z((e, n), wp.vec2i), "pf_wire_node": z((e, n), wp.int32)}
+            arrays |= several("pf_rot pf_rot_scan", (e, n), wp.quatd)
+            arrays |= {"pf_coupling": record(PF.HingeCoupling, (e, n))}
         return cls(**arrays)
 
 
@@ -680,60 +675,26 @@ class RodSolver:
     def _frames_and_twist(self, state: RodState, scene: RodScene) -> None:
         """Bishop frames, one twist step and the rest turning vectors of every chain (sequential or parallel)."""
         md, e, n, dev = self.model, self.num_envs, self.model.num_nodes, self.model.device
+        sc = self.scratch
         if self.config.frames_solver == "sequential":
-            wp.launch(
-                K.frames_and_twist,
-                dim=e,
-                inputs=[
-                    md.params,
-                    state.arrays,
-                    self.scratch.chain,
-                    scene.reference_normal,
-                    self.scratch.tw_grad,
-                    self.scratch.tw_hess,
-                    self.scratch.tw_c,
-                    self.scratch.tw_d,
-                ],
-                device=dev,
-            )
+            inputs = [md.params, state.arrays, sc.chain, scene.reference_normal, sc.twist]
+            wp.launch(K.frames_and_twist, dim=e, inputs=inputs, device=dev)
             return
         fault = state.fault
-        chain = self.scratch.chain
-        wp.launch(PF.pf_hinge_rotations, dim=(e, n), inputs=[chain, fault, self.scratch.pf_rot], device=dev)
-        src, dst = self.scratch.pf_rot, self.scratch.pf_rot_scan
+        chain = sc.chain
+        wp.launch(PF.pf_hinge_rotations, dim=(e, n), inputs=[chain, fault, sc.pf_rot], device=dev)
+        src, dst = sc.pf_rot, sc.pf_rot_scan
         offset = 1
         while offset < n:
             wp.launch(PF.pf_scan_rotations, dim=(e, n), inputs=[offset, fault, src, dst], device=dev)
             src, dst = dst, src
             offset *= 2
-        wp.launch(
-            PF.pf_frames,
-            dim=(e, n),
-            inputs=[chain, scene.reference_normal, fault, src],
-            device=dev,
-        )
+        wp.launch(PF.pf_frames, dim=(e, n), inputs=[chain, scene.reference_normal, fault, src], device=dev)
         rod = [md.params, state.arrays, chain]
-        coupling = [self.scratch.pf_grad, self.scratch.pf_active, self.scratch.pf_wire_node, self.scratch.pf_wire]
-        wp.launch(PF.pf_coupling, dim=(e, n), inputs=[*rod, *coupling], device=dev)
-        wp.launch(
-            PF.pf_gather_twist,
-            dim=(e, n),
-            inputs=[md.n_cath, chain.info, fault, *coupling, self.scratch.tw_grad, self.scratch.tw_hess],
-            device=dev,
-        )
-        wp.launch(
-            PF.pf_twist_solve,
-            dim=(e, 2),
-            inputs=[
-                md.params,
-                state.arrays,
-                self.scratch.tw_grad,
-                self.scratch.tw_hess,
-                self.scratch.tw_c,
-                self.scratch.tw_d,
-            ],
-            device=dev,
-        )
+        wp.launch(PF.pf_coupling, dim=(e, n), inputs=[*rod, sc.pf_coupling], device=dev)
+        gather = [md.n_cath, chain.info, fault, sc.pf_coupling, sc.twist]
+        wp.launch(PF.pf_gather_twist, dim=(e, n), inputs=gather, device=dev)
+        wp.launch(PF.pf_twist_solve, dim=(e, 2), inputs=[md.params, state.arrays, sc.twist], device=dev)
         wp.launch(
             PF.pf_rest_turning,
             dim=(e, n),

@@ -108,17 +108,17 @@ def test_parallel_frames_match_the_sequential_kernel():
     solver, state, scene = env.sim.solver, env.sim.state, env.sim.scene
     sc = solver.scratch
     phi0 = state.phi.numpy().copy()
-    keys = ("d1", "tw_grad", "tw_hess", "B", "dtbar")  # chain record fields or scratch arrays
+    arrays = {"d1": sc.chain.d1, "B": sc.chain.B, "dtbar": sc.chain.dtbar}
+    arrays |= {"tw_grad": sc.twist.grad, "tw_hess": sc.twist.hess}
     out = {}
     for mode in ("sequential", SCAN):
         state.phi.assign(phi0)
         solver.config = dataclasses.replace(solver.config, frames_solver=mode)
         solver._frames_and_twist(state, scene)
-        arrays = {k: getattr(sc.chain if k in K.Chain.vars else sc, k) for k in keys}
         out[mode] = {k: a.numpy().copy() for k, a in arrays.items()} | {"phi": state.phi.numpy().copy()}
     assert np.abs(out["sequential"]["phi"] - phi0).max() > 1e-3, "the twist step did nothing: the test is void"
     assert np.abs(out["sequential"]["tw_grad"]).max() > 1e-3, "no rest-curvature pull: the test is void"
-    for k in (*keys, "phi"):
+    for k in (*arrays, "phi"):
         a, b = out["sequential"][k], out[SCAN][k]
         err = np.abs(a - b).max()
         assert err <= 1e-10 * max(1.0, np.abs(a).max()), f"{k}: parallel frames differ by {err:.3e}"
@@ -126,15 +126,10 @@ def test_parallel_frames_match_the_sequential_kernel():
     sc.chain.d1.assign(out["sequential"]["d1"])
     state.phi.assign(phi0)
     md, e, n = solver.model, solver.num_envs, solver.model.num_nodes
-    coupling = [sc.pf_grad, sc.pf_active, sc.pf_wire_node, sc.pf_wire]
-    wp.launch(PF.pf_coupling, dim=(e, n), inputs=[md.params, state.arrays, sc.chain, *coupling])
-    wp.launch(
-        PF.pf_gather_twist,
-        dim=(e, n),
-        inputs=[md.n_cath, sc.chain.info, state.fault, *coupling, sc.tw_grad, sc.tw_hess],
-    )
-    assert np.array_equal(sc.tw_grad.numpy(), out["sequential"]["tw_grad"]), "twist gradient sums differ"
-    assert np.array_equal(sc.tw_hess.numpy(), out["sequential"]["tw_hess"]), "twist Hessian sums differ"
+    wp.launch(PF.pf_coupling, dim=(e, n), inputs=[md.params, state.arrays, sc.chain, sc.pf_coupling])
+    wp.launch(PF.pf_gather_twist, dim=(e, n), inputs=[md.n_cath, sc.chain.info, state.fault, sc.pf_coupling, sc.twist])
+    assert np.array_equal(sc.twist.grad.numpy(), out["sequential"]["tw_grad"]), "twist gradient sums differ"
+    assert np.array_equal(sc.twist.hess.numpy(), out["sequential"]["tw_hess"]), "twist Hessian sums differ"
 
 
 @pytest.mark.parametrize(
