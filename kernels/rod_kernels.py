@@ -575,8 +575,8 @@ def twist_coupling(
     """Pull of the rest curvature on the roll at chain node p: (gradient drop, Hessian) of device node g
     and of guidewire node `wire_node`, each zero where that device has no rest curvature here.
 
-    Returns (grad_c, hess_c, active_c, wire_node, grad_w, hess_w, active_w, jw); `tw_grad` loses grad_*
-    and `tw_hess` gains hess_* (see `coverage` for wire_node and jw).
+    Returns (grad_c, hess_c, active_c, wire_node, grad_w, hess_w, active_w, jw); `TwistSystem.grad` loses grad_*
+    and `TwistSystem.hess` gains hess_* (see `coverage` for wire_node and jw).
     """
     bc, kc, pc, bw, kw, pw, wnode, jw = coverage(e, p, g, md, c_count, ch.depth[e, p], st, jw_from)
     la = ch.edge_len[e, p - 1]
