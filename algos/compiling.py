@@ -79,3 +79,12 @@ class CompileOptions:
             return tree_map(lambda x: x.clone() if isinstance(x, torch.Tensor) else x, out)
 
         return replay
+
+
+class CompiledAgentSettings:
+    """Mixin for agent settings with `compile`, `compile_mode` and `compile_backend` fields."""
+
+    @property
+    def compile_options(self) -> CompileOptions:
+        """The three fields as `CompileOptions` (which checks them)."""
+        return CompileOptions(self.compile, self.compile_mode, self.compile_backend)

@@ -35,6 +35,20 @@ sac_replay_bench() {  # the SAC training's batch shape, replay in host memory an
 load_kernels() {  # load every kernel module on the GPU first: "(cached)" when a precompiled cache came along
   timeout 240 python3 scripts/precompile_cuda.py --load-on cuda:0 2>&1 | grep "^Module" | tee "$OUT/kernel_load.txt"
 }
+quiet() {  # drop Warp's module-load and banner lines from a command's output
+  grep -v "^Module\|^Warp\|^   \|warn"
+}
+parity_both() {  # CPU/CUDA parity of the sequential path (trajectory kept) and of the parallel paths; limits $1 $2 s
+  timeout "$1" python3 scripts/gpu_check.py --device cuda:0 --skip-cases \
+    --cpu-reference .device-carry/parity/parity_cpu.npz --save-trajectory "$OUT/parity_cuda.npz" \
+    --json "$OUT/gpu_parity.json" 2>&1 | quiet
+  timeout "$2" python3 scripts/gpu_check.py --device cuda:0 --skip-cases --paths parallel \
+    --cpu-reference .device-carry/parity/parity_cpu.npz --json "$OUT/gpu_parity_parallel.json" 2>&1 | quiet
+}
+sim_paths() {  # the simulator's three solver paths at 1, 4096 and 16384 environments; limit $1 s
+  timeout "$1" python3 scripts/bench_sim.py --device cuda:0 --num-envs 1 4096 16384 --steps 8 \
+    --paths sequential cyclic_reduction parallel --json "$OUT/bench_sim_cuda.json" 2>&1 | quiet
+}
 trap 'tar czf "$OUT/warp_cuda_cache.tgz" .warp_cuda_cache 2>/dev/null' EXIT
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | tee "$OUT/gpu.txt"
 stage=${1:?stage: probe | bench | profile | core | mini | bench_tdmpc2 | bench_compile | sac_speed | sac_a1 | gpu_short | sim_peak}
@@ -68,7 +82,7 @@ case "$stage" in
   profile)
     timeout 120 python3 scripts/gpu_check.py --device cuda:0 --skip-cases \
       --cpu-reference .device-carry/parity/parity_cpu.npz --save-trajectory "$OUT/parity_cuda.npz" \
-      --json "$OUT/gpu_parity.json" 2>&1 | grep -v "^Module\|^Warp\|^   \|warn"
+      --json "$OUT/gpu_parity.json" 2>&1 | quiet
     timeout 150 python3 scripts/bench_sim.py --device cuda:0 --num-envs 1 1024 4096 16384 32768 --steps 8 \
       --json "$OUT/bench_sim_cuda.json" 2>&1 | grep -v "^Module\|^Warp\|^ \|warn"
     timeout 120 python3 scripts/profile_sim.py --device cuda:0 --num-envs 1 4096 16384 --steps 5 \
@@ -81,17 +95,10 @@ case "$stage" in
     ;;
   core)  # the most measurements one call can hold, most needed first
     load_kernels
-    timeout 100 python3 scripts/gpu_check.py --device cuda:0 --skip-cases \
-      --cpu-reference .device-carry/parity/parity_cpu.npz --save-trajectory "$OUT/parity_cuda.npz" \
-      --json "$OUT/gpu_parity.json" 2>&1 | grep -v "^Module\|^Warp\|^   \|warn"
-    timeout 60 python3 scripts/gpu_check.py --device cuda:0 --skip-cases --paths parallel \
-      --cpu-reference .device-carry/parity/parity_cpu.npz --json "$OUT/gpu_parity_parallel.json" 2>&1 \
-      | grep -v "^Module\|^Warp\|^   \|warn"
-    timeout 150 python3 scripts/bench_sim.py --device cuda:0 --num-envs 1 4096 16384 --steps 8 \
-      --paths sequential cyclic_reduction parallel \
-      --json "$OUT/bench_sim_cuda.json" 2>&1 | grep -v "^Module\|^Warp\|^   \|warn"
+    parity_both 100 60
+    sim_paths 150
     timeout 90 python3 scripts/bench_sim.py --device cuda:0 --num-envs 4096 16384 --steps 8 --staggered \
-      --presettle off on --json "$OUT/bench_sim_presettle_cuda.json" 2>&1 | grep -v "^Module\|^Warp\|^   \|warn"
+      --presettle off on --json "$OUT/bench_sim_presettle_cuda.json" 2>&1 | quiet
     timeout 60 python3 scripts/profile_sim.py --device cuda:0 --num-envs 1 4096 --steps 3 --paths parallel \
       --json "$OUT/profile_sim_cuda.json" 2>&1 | grep -v "^Module\|^Warp\|^   [\"/]\|warn\|USDT"
     timeout 110 python3 scripts/bench_tdmpc2.py --device cuda --num-envs 1 16 256 1024 4096 --torchrl-max-envs 16 \
@@ -100,19 +107,12 @@ case "$stage" in
     ;;
   mini)  # for the last few minutes of a session's device time: the kernel measurements only
     load_kernels
-    timeout 75 python3 scripts/gpu_check.py --device cuda:0 --skip-cases \
-      --cpu-reference .device-carry/parity/parity_cpu.npz --save-trajectory "$OUT/parity_cuda.npz" \
-      --json "$OUT/gpu_parity.json" 2>&1 | grep -v "^Module\|^Warp\|^   \|warn"
-    timeout 45 python3 scripts/gpu_check.py --device cuda:0 --skip-cases --paths parallel \
-      --cpu-reference .device-carry/parity/parity_cpu.npz --json "$OUT/gpu_parity_parallel.json" 2>&1 \
-      | grep -v "^Module\|^Warp\|^   \|warn"
-    timeout 80 python3 scripts/bench_sim.py --device cuda:0 --num-envs 1 4096 16384 --steps 8 \
-      --paths sequential cyclic_reduction parallel \
-      --json "$OUT/bench_sim_cuda.json" 2>&1 | grep -v "^Module\|^Warp\|^   \|warn"
+    parity_both 75 45
+    sim_paths 80
     timeout 40 python3 scripts/profile_sim.py --device cuda:0 --num-envs 4096 --steps 3 --paths parallel \
       --json "$OUT/profile_sim_cuda.json" 2>&1 | grep -v "^Module\|^Warp\|^   [\"/]\|warn\|USDT"
     timeout 70 python3 scripts/bench_sim.py --device cuda:0 --num-envs 4096 --steps 8 --staggered \
-      --presettle off on --json "$OUT/bench_sim_presettle_cuda.json" 2>&1 | grep -v "^Module\|^Warp\|^   \|warn"
+      --presettle off on --json "$OUT/bench_sim_presettle_cuda.json" 2>&1 | quiet
     ;;
   bench_tdmpc2)
     timeout 560 python3 scripts/bench_tdmpc2.py --device cuda --num-envs 1 16 256 1024 4096 --torchrl-max-envs 64 \
@@ -140,14 +140,14 @@ case "$stage" in
     ;;
   sim_peak)  # the least device time that still answers "how many env-steps/s at full occupancy"
     timeout 200 python3 scripts/bench_sim.py --device cuda:0 --num-envs 4096 16384 65536 --steps 8 \
-      --paths sequential parallel --json "$OUT/bench_sim_peak_cuda.json" 2>&1 | grep -v "^Module\|^Warp\|^   \|warn"
+      --paths sequential parallel --json "$OUT/bench_sim_peak_cuda.json" 2>&1 | quiet
     ;;
   gpu_short)
     load_kernels
     # A limit under the call's, so that whatever finished comes back; re-running this stage on the
     # same warm machine resumes the unfinished stage (the pipeline caches every stage).
     timeout "${PIPELINE_LIMIT_S:-560}" python3 scripts/pipeline.py experiment=gpu_short \
-      hydra.run.dir="$RUNS/gpu_short" "$@" 2>&1 | grep -v "^Module\|^Warp\|^   \|warn" | tail -60
+      hydra.run.dir="$RUNS/gpu_short" "$@" 2>&1 | quiet | tail -60
     # The device brings back at most 8 files: the tables as they are, everything else in two archives
     # (the report and each stage's metrics and marker; the trained agents without optimiser state).
     cp "$RUNS/gpu_short/report/table.md" "$OUT/table2.md" 2>/dev/null

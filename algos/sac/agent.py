@@ -24,14 +24,14 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.objectives import SoftUpdate
 
 from algos.agent import Agent
-from algos.compiling import CompileOptions
+from algos.compiling import CompiledAgentSettings
 from algos.sac.loss import RecurrentSACLoss
 from algos.sac.networks import RECURRENT_KEYS, NetworkSizes, RecurrentEmbedder, make_actor, make_critic
 from kernels.checks import require_valid
 
 
 @dataclass(frozen=True)
-class SACConfig:
+class SACConfig(CompiledAgentSettings):
     """Hyper-parameters of the recurrent SAC agent (defaults: stEVE's ranges, see STEVE.md).
 
     The `agent:` keys of configs/algo/sac.yaml are these fields and NetworkSizes', flat.
@@ -66,10 +66,6 @@ class SACConfig:
         ]
         require_valid("sac option ", checks, self)
         _ = self.compile_options  # validates compile, compile_mode and compile_backend
-
-    @property
-    def compile_options(self) -> CompileOptions:
-        return CompileOptions(self.compile, self.compile_mode, self.compile_backend)
 
     @classmethod
     def from_dict(cls, values: dict[str, Any]) -> SACConfig:

@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass, fields
 
-from algos.compiling import CompileOptions
+from algos.compiling import CompiledAgentSettings
 from kernels.checks import require_valid
 
 #: Official TD-MPC2 presets: encoder width, MLP width, latent size, encoder layers, Q-heads.
@@ -26,7 +26,7 @@ SIZE_KEYS = ("enc_dim", "mlp_dim", "latent_dim", "enc_layers", "num_q")
 
 
 @dataclass
-class TdMpc2Config:
+class TdMpc2Config(CompiledAgentSettings):
     """TD-MPC2 settings. Size fields left as None take the `model_size` preset."""
 
     # --- model
@@ -145,10 +145,6 @@ class TdMpc2Config:
         checks += [(coef, getattr(self, coef) >= 0, ">= 0") for coef in coefs]
         require_valid("tdmpc2.", checks, self)
         _ = self.compile_options  # validates compile, compile_mode and compile_backend
-
-    @property
-    def compile_options(self) -> CompileOptions:
-        return CompileOptions(self.compile, self.compile_mode, self.compile_backend)
 
     @property
     def sequence_length(self) -> int:
