@@ -30,7 +30,7 @@ import shutil
 import time
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 from algos.checkpoint import load_checkpoint
 from algos.collection import collect_dataset
@@ -65,16 +65,6 @@ def _time_limit_ok(value: Any) -> bool:
     return value is None or (is_number(value) and value > 0)
 
 
-def _episode_rules(stage) -> dict[str, tuple[bool, str]]:
-    """Checks shared by the stages that run a checkpoint's agent for some episodes."""
-    return {
-        "episodes": (_int_at_least(stage.episodes, 1), "an int >= 1"),
-        "num_envs": (_int_at_least(stage.num_envs, 1), "an int >= 1"),
-        "seed": (_int_at_least(stage.seed, 0), "an int >= 0"),
-        "checkpoint": (stage.checkpoint in CHECKPOINT_CHOICES, f"one of {CHECKPOINT_CHOICES}"),
-    }
-
-
 def _budget_rules(stage) -> dict[str, tuple[bool, str]]:
     """Checks shared by the training stages: their step and wall-clock budgets."""
     return {
@@ -99,16 +89,33 @@ class SingleTaskStage:
 
 
 @dataclass(frozen=True)
-class CollectStage:
-    """Stage 2: record each single-task agent's episodes."""
+class _EpisodeStage:
+    """A stage that runs a checkpoint's agent for some episodes (`section`: its key in `pipeline:`)."""
 
+    section: ClassVar[str]
     episodes: int = 250
     num_envs: int = 16
-    seed: int = 2024
+    seed: int = 0
     checkpoint: str = "best"
 
+    def _rules(self) -> dict[str, tuple[bool, str]]:
+        return {
+            "episodes": (_int_at_least(self.episodes, 1), "an int >= 1"),
+            "num_envs": (_int_at_least(self.num_envs, 1), "an int >= 1"),
+            "seed": (_int_at_least(self.seed, 0), "an int >= 0"),
+            "checkpoint": (self.checkpoint in CHECKPOINT_CHOICES, f"one of {CHECKPOINT_CHOICES}"),
+        }
+
     def __post_init__(self) -> None:
-        _check("collect", _episode_rules(self), self)
+        _check(self.section, self._rules(), self)
+
+
+@dataclass(frozen=True)
+class CollectStage(_EpisodeStage):
+    """Stage 2: record each single-task agent's episodes."""
+
+    section: ClassVar[str] = "collect"
+    seed: int = 2024
 
 
 @dataclass(frozen=True)
@@ -146,18 +153,15 @@ class MultiTaskStage:
 
 
 @dataclass(frozen=True)
-class EvaluateStage:
+class EvaluateStage(_EpisodeStage):
     """Stage 5: the final comparison on fixed, balanced episodes."""
 
-    episodes: int = 250
-    num_envs: int = 16
+    section: ClassVar[str] = "evaluate"
     seed: int = 1_000_003
-    checkpoint: str = "best"
     random_baseline: bool = False
 
-    def __post_init__(self) -> None:
-        rules = {"random_baseline": (isinstance(self.random_baseline, bool), "true or false")}
-        _check("evaluate", {**_episode_rules(self), **rules}, self)
+    def _rules(self) -> dict[str, tuple[bool, str]]:
+        return {**super()._rules(), "random_baseline": (isinstance(self.random_baseline, bool), "true or false")}
 
 
 SECTIONS = {"single_task": SingleTaskStage, "collect": CollectStage, "multi_task": MultiTaskStage}
