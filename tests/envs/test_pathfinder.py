@@ -210,6 +210,17 @@ def _reference_path_length(vasculature: Vasculature, p: np.ndarray, q: np.ndarra
     return float(dijkstra(graph.tocsr(), indices=nodes)[nodes + 1])
 
 
+def _assert_brute_force_path_lengths(finder, tree, p, q, label: str) -> None:
+    """The finder's path lengths between points p[i] and q[i] equal the brute-force graph's, to 1e-6 mm."""
+    measured = finder.path_length(p, q)
+    graph = _reference_graph(tree)
+    expected = np.array([_reference_path_length(tree, a, b, graph) for a, b in zip(p, q, strict=True)])
+    worst = int(np.argmax(np.abs(measured - expected)))
+    assert np.allclose(measured, expected, atol=1e-6), (
+        f"{label}: pair {worst} path length {measured[worst]:.6f} mm, brute force {expected[worst]:.6f} mm"
+    )
+
+
 def _lumen_points(finder: Pathfinder, vessel: str, count: int, rng, depth: float = 0.5) -> np.ndarray:
     """Random points in the owned part of `vessel`, offset from the axis by up to `depth` radii."""
     intervals = finder.owned_arc_intervals(vessel)
@@ -250,13 +261,7 @@ def test_path_length_matches_dijkstra(tree, finder, case):
     assert len(pairs) >= 3, f"test tree has only {len(pairs)} {case} pairs"
     p = np.concatenate([_lumen_points(finder, a, 2, rng) for a, _ in pairs])
     q = np.concatenate([_lumen_points(finder, b, 2, rng) for _, b in pairs])
-    measured = finder.path_length(p, q)
-    graph = _reference_graph(tree)
-    expected = np.array([_reference_path_length(tree, a, b, graph) for a, b in zip(p, q, strict=True)])
-    worst = int(np.argmax(np.abs(measured - expected)))
-    assert np.allclose(measured, expected, atol=1e-6), (
-        f"{case}: pair {worst} path length {measured[worst]:.6f} mm, brute force {expected[worst]:.6f} mm"
-    )
+    _assert_brute_force_path_lengths(finder, tree, p, q, case)
 
 
 def test_path_length_is_symmetric_and_obeys_the_triangle_inequality(tree, finder):
@@ -494,11 +499,4 @@ def test_shipped_patient_path_lengths_match_dijkstra(path):
     names = rng.choice(patient.vessel_names, 16)
     p = np.concatenate([_lumen_points(finder, n, 1, rng) for n in names])
     q = p[rng.permutation(len(p))]
-    measured = finder.path_length(p, q)
-    graph = _reference_graph(patient)
-    expected = np.array([_reference_path_length(patient, a, b, graph) for a, b in zip(p, q, strict=True)])
-    worst = int(np.argmax(np.abs(measured - expected)))
-    assert np.allclose(measured, expected, atol=1e-6), (
-        f"{path.name}: pair {worst} path length {measured[worst]:.6f} mm, "
-        f"brute force {expected[worst]:.6f} mm"
-    )
+    _assert_brute_force_path_lengths(finder, patient, p, q, path.name)
