@@ -6,12 +6,17 @@ made beforehand on any CPU machine:
     python scripts/gpu_check.py --write-cpu-reference parity_cpu.npz          # on a CPU machine
     python scripts/gpu_check.py --device cuda:0 --cpu-reference parity_cpu.npz --json out.json
 
+    python scripts/gpu_check.py --cpu-reference parity_cpu.npz --trajectory parity_cuda.npz --skip-cases
+                                                                 # judge a trajectory saved on a device
+
 Parity scenario (`validation/parity.py`): four environments (patients P01/P02, the env's seeded episodes),
-100 steps of a fixed, mostly pushing action sequence. Rows: the wire tips after the first step (must
-agree to rounding level), after 100 steps and all nodes at the end (float32 level). Contact-rich
-trajectories amplify rounding differences over many steps; the reference file also holds a CPU run
-with every node moved by 1e-9 mm, and the script prints how that CPU-vs-CPU difference grows next
-to the CUDA-vs-CPU one, so the two can be compared.
+100 steps of a fixed, mostly pushing action sequence. Contact-rich rods amplify rounding differences
+chaotically (a pushed catheter buckles to one side or the other), so the device's wire tips are
+judged against the CPU's own rounding envelope: the reference file holds the CPU run and the same
+run with every node moved by `ROUNDING_EPS_MM` (four noise patterns), and per environment the device's distance from the
+CPU run, divided by that envelope, must stay within `FIRST_STEP_RATIO` after the first step and
+within `MEDIAN_RATIO` in the median over all steps (`validation.parity.envelope_ratios`). The
+absolute differences, and a 1e-9 mm CPU sensitivity run, are printed beside them.
 """
 
 import argparse
@@ -24,11 +29,15 @@ import torch
 
 from envs.io_utils import atomic_write_bytes, atomic_write_text
 from kernels.rod_solver import SOLVER_PATHS
-from validation.parity import SENSITIVITY_EPS_MM, run_parity
-
-PARITY_TOLERANCE_MM = 1e-2
-#: One step from the same state: rounding differences only (contact has not yet amplified them).
-FIRST_STEP_TOLERANCE_MM = 1e-5
+from validation.parity import (
+    FIRST_STEP_RATIO,
+    MEDIAN_RATIO,
+    ROUNDING_EPS_MM,
+    SENSITIVITY_EPS_MM,
+    envelope_ratios,
+    rounding_runs,
+    run_parity,
+)
 
 
 def main() -> int:
@@ -39,6 +48,7 @@ def main() -> int:
     parser.add_argument("--json", type=Path)
     parser.add_argument("--skip-cases", action="store_true")
     parser.add_argument("--save-trajectory", type=Path, help="write this device's parity tips/nodes (npz)")
+    parser.add_argument("--trajectory", type=Path, help="judge this saved trajectory instead of running one")
     parser.add_argument(
         "--paths",
         default="sequential",
@@ -50,8 +60,9 @@ def main() -> int:
     if args.write_cpu_reference:
         tips, x = run_parity("cpu")
         tips_perturbed, _ = run_parity("cpu", SENSITIVITY_EPS_MM)
+        tips_rounding = rounding_runs()
         buf = io.BytesIO()
-        np.savez_compressed(buf, tips=tips, x=x, tips_perturbed=tips_perturbed)
+        np.savez_compressed(buf, tips=tips, x=x, tips_perturbed=tips_perturbed, tips_rounding=tips_rounding)
         atomic_write_bytes(args.write_cpu_reference, buf.getvalue())
         print(f"wrote {args.write_cpu_reference}: tips {tips.shape}, nodes {x.shape}")
         return 0
@@ -67,28 +78,42 @@ def main() -> int:
             rows.append({"check": name, "error": r.error, "tolerance": r.tolerance, "passed": r.passed})
     if args.cpu_reference:
         ref = np.load(args.cpu_reference)
-        tips, x = run_parity(args.device, rod_options=SOLVER_PATHS[args.paths])
+        if "tips_rounding" not in ref:
+            raise SystemExit(
+                f"{args.cpu_reference} has no rounding envelope (tips_rounding); write it again with "
+                "--write-cpu-reference"
+            )
+        if args.trajectory:
+            saved = np.load(args.trajectory)
+            tips, x = saved["tips"], saved["x"]
+        else:
+            tips, x = run_parity(args.device, rod_options=SOLVER_PATHS[args.paths])
+        steps = [k for k in (0, 9, 24, 49, 74, 99) if k < len(tips)]
         per_step = np.abs(tips - ref["tips"]).max(axis=(1, 2))  # (steps,) worst env and axis
-        tip_err = float(per_step.max())
-        above = np.flatnonzero(per_step > PARITY_TOLERANCE_MM)
-        growth = ", ".join(f"{k}:{per_step[k]:.2g}" for k in (0, 9, 24, 49, 74, 99) if k < len(per_step))
-        if "tips_perturbed" in ref:
-            self_err = np.abs(ref["tips_perturbed"] - ref["tips"]).max(axis=(1, 2))
-            self_growth = ", ".join(f"{k}:{self_err[k]:.2g}" for k in (0, 9, 24, 49, 74, 99) if k < len(self_err))
-            print(f"parity: CPU vs CPU with nodes moved {SENSITIVITY_EPS_MM:g} mm, per step: {self_growth}")
-        print(
-            f"parity: worst tip error per step {growth}; first step above tolerance: "
-            f"{int(above[0]) if above.size else 'none'}"
-        )
+        envelope = np.abs(ref["tips_rounding"] - ref["tips"][None]).max(axis=(0, 2, 3))
+        self_err = np.abs(ref["tips_perturbed"] - ref["tips"]).max(axis=(1, 2))
+        for label, err in (
+            ("device vs CPU", per_step),
+            (f"CPU vs CPU, nodes moved {ROUNDING_EPS_MM:g} mm", envelope),
+            (f"CPU vs CPU, nodes moved {SENSITIVITY_EPS_MM:g} mm", self_err),
+        ):
+            print(
+                f"parity: {label}, worst tip difference (mm) per step: " + ", ".join(f"{k}:{err[k]:.2g}" for k in steps)
+            )
         if args.save_trajectory:
             buf = io.BytesIO()
             np.savez_compressed(buf, tips=tips, x=x)
             atomic_write_bytes(args.save_trajectory, buf.getvalue())
-        node_err = float(np.max(np.abs(x - ref["x"])))
+        first, median = envelope_ratios(tips, ref["tips"], ref["tips_rounding"])
+        print(
+            "parity: per environment, first-step ratio "
+            + " ".join(f"{r:.3g}" for r in first)
+            + ", median ratio "
+            + " ".join(f"{r:.3g}" for r in median)
+        )
         checks = (
-            ("parity_wire_tip_first_step_mm", float(per_step[0]), FIRST_STEP_TOLERANCE_MM),
-            ("parity_wire_tip_100_steps_mm", tip_err, PARITY_TOLERANCE_MM),
-            ("parity_all_nodes_final_mm", node_err, PARITY_TOLERANCE_MM),
+            ("parity_first_step_vs_rounding", float(first.max()), FIRST_STEP_RATIO),
+            ("parity_median_vs_rounding", float(median.max()), MEDIAN_RATIO),
         )
         for name, err, tol in checks:
             rows.append({"check": name, "error": err, "tolerance": tol, "passed": err <= tol})

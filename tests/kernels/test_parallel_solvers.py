@@ -8,7 +8,7 @@
 
 The paths agree to rounding, not bit for bit, and contact-rich trajectories amplify rounding fast
 (a 1e-9 mm nudge grows to ~1e-7 mm in one step and to ~1 mm in five; `validation/parity.py`). So the
-trajectory check is one step long, with the first-step tolerance of the GPU parity check.
+trajectory check is one step long, with a rounding-level first-step tolerance.
 """
 
 from __future__ import annotations
@@ -34,7 +34,7 @@ CR = "cyclic_reduction"
 SCAN = "parallel_scan"
 PARALLEL = {"linear_solver": CR, "frames_solver": SCAN}
 SOLVE_RTOL = 1e-9  # of the largest step component; float64 with condition numbers ~1e7
-FIRST_STEP_TOLERANCE_MM = 1e-5  # as scripts/gpu_check.py's first parity step
+FIRST_STEP_TOLERANCE_MM = 1e-5  # rounding level, one step from the same state (same device)
 
 
 def _env(num_envs: int = 4, **rod_options) -> ThromboNavEnv:
