@@ -85,6 +85,11 @@ def main() -> int:
             )
         if args.trajectory:
             saved = np.load(args.trajectory)
+            if "tips" not in saved or saved["tips"].shape != ref["tips"].shape:
+                raise SystemExit(
+                    f"{args.trajectory} holds no parity trajectory of the reference's shape "
+                    f"{ref['tips'].shape} (write one with --save-trajectory)"
+                )
             tips, x = saved["tips"], saved["x"]
         else:
             tips, x = run_parity(args.device, rod_options=SOLVER_PATHS[args.paths])

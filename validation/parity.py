@@ -36,7 +36,7 @@ ROUNDING_SEEDS = (1, 2, 3, 4)
 #: Floor (mm) under the envelope, so that steps where the CPU runs agree exactly do not divide by 0.
 ENVELOPE_FLOOR_MM = 1e-5
 #: After one step, another device may differ from the CPU by at most this many times the CPU's own
-#: difference under a `ROUNDING_EPS_MM` move (a 10% change of the friction coefficient gives ~800).
+#: difference under a `ROUNDING_EPS_MM` move (a 10% change of the friction coefficient gives ~70).
 FIRST_STEP_RATIO = 10.0
 #: Over the scenario's steps, the median of that ratio (per environment) may be at most this.
 MEDIAN_RATIO = 3.0
@@ -48,8 +48,9 @@ def envelope_ratios(tips: np.ndarray, reference: np.ndarray, rounding: np.ndarra
 
     Contact-rich rods amplify rounding chaotically (a pushed catheter buckles to either side), so
     two devices cannot follow one trajectory for long; what they can do is diverge no faster than
-    the CPU diverges from itself. Ratios near 1 mean "as close as rounding allows"; a defect
-    that changes the mechanics gives large ratios from the first step on. `tips`, `reference`:
+    the CPU diverges from itself. Ratios near 1 mean "as close as rounding allows"; a change of the
+    contact or friction mechanics gives large ratios from the first step on (one of the velocity
+    damping alone does not show in this scenario's first step). `tips`, `reference`:
     (steps, E, 3); `rounding`: (patterns, steps, E, 3), the CPU runs moved by `ROUNDING_SEEDS`.
     """
     device_err = np.linalg.norm(tips - reference, axis=-1)
