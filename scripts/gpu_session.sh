@@ -11,6 +11,7 @@
 #   bash scripts/gpu_session.sh mini         # parity (both paths), simulator to 16384, short profile, presettle (~5 min)
 #   bash scripts/gpu_session.sh bench_tdmpc2 # TD-MPC2 vs torchrl 0.15's port, eager (one 10-min call)
 #   bash scripts/gpu_session.sh bench_compile  # compiled TD-MPC2 acting and updates (one 10-min call)
+#   bash scripts/gpu_session.sh compile_probe  # eager vs compiled SAC and TD-MPC2 updates at experiment=gpu_short's sizes (~5 min)
 #   bash scripts/gpu_session.sh sac_speed    # SAC updates: replay on host vs GPU, eager vs compiled (~6 min)
 #   bash scripts/gpu_session.sh sac_a1       # SAC updates with replay on host / GPU, then single-task SAC on A1 (one 10-min call)
 #   bash scripts/gpu_session.sh gpu_short    # the paper's protocol, short profile (one 10-min call)
@@ -51,7 +52,7 @@ sim_paths() {  # the simulator's three solver paths at 1, 4096 and 16384 environ
 }
 trap 'tar czf "$OUT/warp_cuda_cache.tgz" .warp_cuda_cache 2>/dev/null' EXIT
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | tee "$OUT/gpu.txt"
-stage=${1:?stage: probe | bench | profile | core | mini | bench_tdmpc2 | bench_compile | sac_speed | sac_a1 | gpu_short | sim_peak}
+stage=${1:?stage: probe | bench | profile | core | mini | bench_tdmpc2 | bench_compile | compile_probe | sac_speed | sac_a1 | gpu_short | sim_peak}
 shift
 case "$stage" in
   probe)
@@ -124,6 +125,13 @@ case "$stage" in
       --num-envs 1 16 256 1024 4096 --train-envs 256 --steps-per-collect 2 --train-batches 2 --repeats 5 \
       --json "$OUT/bench_tdmpc2_cuda_compile.json" 2>&1 | tail -15
     ;;
+  compile_probe)  # whether compiled updates pay at experiment=gpu_short's sizes: eager and compiled side by side
+    for algo in sac tdmpc2; do
+      timeout 230 python3 scripts/bench_train.py --algo "$algo" --device cuda --num-envs 256 --steps 10 --updates 60 \
+        --compile --compile-mode reduce-overhead --replay-device cuda --override experiment=gpu_short \
+        --json "$OUT/bench_train_${algo}_compile.json" 2>&1 | quiet | tail -6
+    done
+    ;;
   sac_speed)  # SAC update speed: replay on host vs GPU, then eager vs compiled (~6 min)
     sac_replay_bench
     timeout 300 python3 scripts/bench_train.py --algo sac --device cuda --num-envs 512 --steps 20 --updates 60 \
@@ -160,7 +168,7 @@ case "$stage" in
     cp /tmp/weights/multi_task_*.pt "$OUT"/ 2>/dev/null
     ;;
   *)
-    echo "unknown stage '$stage'; valid: probe, bench, profile, core, mini, bench_tdmpc2, bench_compile, sac_speed, sac_a1, gpu_short" >&2
+    echo "unknown stage '$stage'; valid: probe, bench, profile, core, mini, bench_tdmpc2, bench_compile, compile_probe, sac_speed, sac_a1, gpu_short, sim_peak" >&2
     exit 2
     ;;
 esac

@@ -1,6 +1,6 @@
 # experiment=gpu_short's settings for algo=tdmpc2 (merged into `algo`; the command line still wins).
 heatup_steps: 5000
-updates_per_step: 0.01
+updates_per_step: 0.02
 batch_size: 256
 agent:
   model_size: 1M
