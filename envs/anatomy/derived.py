@@ -28,8 +28,10 @@ _ENTRIES: OrderedDict[tuple, object] = OrderedDict()
 
 
 def vasculature_digest(vasculature: Vasculature) -> str:
-    """Content hash of the geometry (names, parents, points, radii): equal lumens, equal digest."""
+    """Content hash of the geometry (names, parents, points, radii, wall mesh bytes): equal lumens, equal digest."""
     digest = hashlib.sha1()
+    if vasculature.wall_mesh is not None:
+        digest.update(b"mesh|" + vasculature.wall_mesh.read_bytes())
     for name, vessel in vasculature.vessels.items():
         digest.update(f"{name}|{vessel.parent}|".encode())
         digest.update(np.ascontiguousarray(vessel.points_mm, dtype=np.float64).tobytes())

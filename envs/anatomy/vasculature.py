@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -136,6 +137,10 @@ class Vasculature:
 
     `arch_type` and `branching` are what the generator (or the user) declares; the measured
     elevation ratio is available from `elevation_ratio()` so the two can be checked.
+
+    `wall_mesh`, if set, is a lumen surface mesh (STL, OBJ, PLY or VTP; same frame and units as the
+    centerlines) whose surface is the vessel wall; without it the wall is the centerlines' tubes.
+    A patient file stores it relative to the file's own folder.
     """
 
     name: str
@@ -144,8 +149,13 @@ class Vasculature:
     branching: str | None = None
     metadata: dict = field(default_factory=dict)
     source: str = "<memory>"
+    wall_mesh: Path | None = None
 
     def __post_init__(self) -> None:
+        if self.wall_mesh is not None:
+            self.wall_mesh = Path(self.wall_mesh)
+            if not self.wall_mesh.is_file():
+                raise VasculatureError(f"{self.source}: wall_mesh {str(self.wall_mesh)!r} is not a file")
         self.vessels = {name: _validate_vessel(v, self.source) for name, v in self.vessels.items()}
         if self.arch_type is not None and self.arch_type not in ARCH_TYPES:
             raise VasculatureError(f"{self.source}: arch_type {self.arch_type!r} is not one of {ARCH_TYPES}")
@@ -293,7 +303,14 @@ class Vasculature:
         return (pts - rad[:, None]).min(axis=0), (pts + rad[:, None]).max(axis=0)
 
     # ----------------------------------------------------------------- serialisation
-    def to_dict(self) -> dict:
+    def to_dict(self, relative_to: Path | None = None) -> dict:
+        """Plain data; `wall_mesh` is written relative to `relative_to` (a patient file's folder)."""
+        mesh = None
+        if self.wall_mesh is not None:
+            mesh = self.wall_mesh.resolve()
+            if relative_to is not None:
+                mesh = Path(os.path.relpath(mesh, Path(relative_to).resolve()))
+            mesh = mesh.as_posix()
         return {
             "format": FORMAT_NAME,
             "version": FORMAT_VERSION,
@@ -301,6 +318,7 @@ class Vasculature:
             "arch_type": self.arch_type,
             "branching": self.branching,
             "metadata": self.metadata,
+            **({"wall_mesh": mesh} if mesh is not None else {}),
             "vessels": [
                 {
                     "name": v.name,
@@ -314,7 +332,8 @@ class Vasculature:
 
     def save_json(self, path: str | Path) -> None:
         """Write atomically: a crash never leaves a half-written patient file."""
-        atomic_write_text(Path(path), json.dumps(self.to_dict(), indent=1) + "\n")
+        path = Path(path)
+        atomic_write_text(path, json.dumps(self.to_dict(relative_to=path.parent), indent=1) + "\n")
 
     @classmethod
     def from_dict(cls, data: Mapping, source: str = "<dict>") -> Vasculature:
@@ -343,6 +362,11 @@ class Vasculature:
             except (TypeError, ValueError) as err:
                 raise VasculatureError(f"{source}: vessel {name!r} has non-numeric points or radii") from err
             vessels[name] = Vessel(name, points, radii, raw.get("parent"))
+        mesh = data.get("wall_mesh")
+        if mesh is not None:
+            if not isinstance(mesh, str) or not mesh:
+                raise VasculatureError(f"{source}: 'wall_mesh' must be a file path, got {mesh!r}")
+            mesh = Path(mesh) if Path(mesh).is_absolute() or source.startswith("<") else Path(source).parent / mesh
         return cls(
             name=str(data.get("name", Path(source).stem)),
             vessels=vessels,
@@ -350,6 +374,7 @@ class Vasculature:
             branching=data.get("branching"),
             metadata=dict(data.get("metadata") or {}),
             source=source,
+            wall_mesh=mesh,
         )
 
     @classmethod
@@ -369,7 +394,9 @@ class Vasculature:
         """
         factors = np.array([width, width, height])
         vessels = {n: Vessel(n, v.points_mm * factors, v.radii_mm * width, v.parent) for n, v in self.vessels.items()}
-        return Vasculature(self.name, vessels, self.arch_type, self.branching, dict(self.metadata), self.source)
+        return Vasculature(
+            self.name, vessels, self.arch_type, self.branching, dict(self.metadata), self.source, self.wall_mesh
+        )
 
 
 def polyline_length(points: Iterable) -> float:
