@@ -13,7 +13,7 @@ from typing import Any
 
 from algos.checkpoint import load_checkpoint
 from algos.evaluation import RandomPolicy, run_episodes, summarise
-from algos.registry import agent_from_checkpoint
+from algos.registry import agent_from_checkpoint, checkpoint_env_config
 from algos.replay import (
     DATASET_META,
     SEGMENT_END_KEY,
@@ -22,8 +22,7 @@ from algos.replay import (
     save_trajectory_dataset,
 )
 from algos.training import make_env
-from envs.config import EnvConfig
-from envs.thrombonav_env import ACTION_DIM, NUM_TASKS, OBS_DIM
+from envs.thrombonav_env import ACTION_DIM, OBS_DIM
 
 
 def collect_dataset(
@@ -45,7 +44,7 @@ def collect_dataset(
         raise DatasetError(f"{out}: a dataset already exists here; choose another path")
     payload = load_checkpoint(checkpoint)
     agent = agent_from_checkpoint(payload, device)
-    env_config = EnvConfig.from_dict(payload["env_config"])
+    env_config = checkpoint_env_config(payload)
     env = make_env(env_config, num_envs, device, seed, agent)
     policy = RandomPolicy(ACTION_DIM, seed) if random_actions else agent.policy(explore=explore)
     keys = [k for k in TRANSITION_KEYS if k != SEGMENT_END_KEY] + list(agent.recurrent_keys)
@@ -62,7 +61,8 @@ def collect_dataset(
         "explore": explore,
         "random_actions": random_actions,
     }
-    save_trajectory_dataset(out, transitions, OBS_DIM, ACTION_DIM, NUM_TASKS, _jsonable(config))
+    task_names = env.base_env.task_names
+    save_trajectory_dataset(out, transitions, OBS_DIM, ACTION_DIM, len(task_names), _jsonable(config), task_names)
     return {
         "summary": summarise(records),
         "records": records,

@@ -114,8 +114,10 @@ def _run_episodes(env, policy, num_episodes, seed, record_keys):
     finished: list[list[tuple[dict, TensorDictBase | None]]] = [[] for _ in range(num_envs)]
     running: list[list[TensorDictBase]] = [[] for _ in range(num_envs)]
     td = env.reset()
-    config = getattr(getattr(env, "base_env", env), "config", None)
-    patient_names = list(config.patients) if config is not None else None
+    base = getattr(env, "base_env", env)
+    config = getattr(base, "config", None)
+    patient_names = list(base.patient_labels) if config is not None else None
+    task_names = list(base.task_names) if config is not None else None
     start_path_mm, start_tip_mm = np.zeros(num_envs), np.zeros((num_envs, 3))
 
     def note_starts(observation: TensorDictBase, env_ids: list[int]) -> None:
@@ -143,7 +145,7 @@ def _run_episodes(env, policy, num_episodes, seed, record_keys):
                     env_id=env_id,
                     episode_number=len(finished[env_id]),
                     task_index=task_index,
-                    task=TASK_NAMES[task_index],
+                    task=task_names[task_index] if task_names else str(task_index),
                     patient=patient_names[patient_index] if patient_names else str(patient_index),
                     initial_path_length_mm=float(start_path_mm[env_id]),
                     **{f"start_tip_{axis}_mm": float(start_tip_mm[env_id, i]) for i, axis in enumerate("xyz")},
@@ -169,18 +171,18 @@ GROUPINGS = ("task", "patient")
 
 
 def group_records(records: list[dict], by: str = "task") -> dict[str, list[dict]]:
-    """{"all": every record, group: its records, ...}: tasks in TASK_NAMES order, patients sorted."""
+    """{"all": every record, group: its records, ...}: the shipped tasks in TASK_NAMES order, then
+    other tasks in order of appearance; patients sorted."""
     if by not in GROUPINGS:
         raise ValueError(f"by = {by!r} is invalid; must be one of {GROUPINGS}")
+    seen = list(dict.fromkeys(r[by] for r in records))
     if by == "task":
-        names = [TASK_NAMES[i] for i in sorted({r["task_index"] for r in records})]
-        key = lambda r: TASK_NAMES[r["task_index"]]  # noqa: E731
+        names = [t for t in TASK_NAMES if t in seen] + [t for t in seen if t not in TASK_NAMES]
     else:
-        names = sorted({r["patient"] for r in records})
-        key = lambda r: r["patient"]  # noqa: E731
+        names = sorted(seen)
     groups = {"all": list(records), **{name: [] for name in names}}
     for record in records:
-        groups[key(record)].append(record)
+        groups[record[by]].append(record)
     return groups
 
 

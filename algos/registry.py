@@ -41,10 +41,35 @@ def make_agent(
     return agent
 
 
+def checkpoint_task_names(payload: dict[str, Any]) -> tuple[str, ...]:
+    """The task names a checkpoint's agent indexes by "task_index" (its task embedding's rows).
+
+    Checkpoints written before tasks were indexed by their position in the run's task list (they
+    have no `task_space` in their env config) indexed every run by the five shipped tasks.
+    """
+    from envs.config import EnvConfig
+    from envs.tasks import TASK_NAMES
+
+    env = payload.get("env_config") or {}
+    if "task_space" not in env:
+        return tuple(TASK_NAMES)
+    return EnvConfig.from_dict(env).task_names
+
+
+def checkpoint_env_config(payload: dict[str, Any], **changes):
+    """The checkpoint's environment settings (with `changes`), its "task_index" in the agent's indices."""
+    from dataclasses import replace
+
+    from envs.config import EnvConfig
+
+    env = {k: v for k, v in (payload.get("env_config") or {}).items() if k != "task_space"}
+    return replace(EnvConfig.from_dict(env), **changes, task_space=checkpoint_task_names(payload))
+
+
 def agent_from_checkpoint(payload: dict[str, Any], device="cpu") -> Agent:
     """The trained agent of a checkpoint payload (`algos.checkpoint.load_checkpoint` of a
     `scripts/train.py` best.pt or latest.pt), built from its stored config, with its weights."""
-    from envs.thrombonav_env import ACTION_DIM, NUM_TASKS, OBS_DIM
+    from envs.thrombonav_env import ACTION_DIM, OBS_DIM
 
     missing = [key for key in ("algo", "algo_config", "agent") if key not in payload]
     if missing:
@@ -54,7 +79,7 @@ def agent_from_checkpoint(payload: dict[str, Any], device="cpu") -> Agent:
         payload["algo_config"],
         obs_dim=OBS_DIM,
         action_dim=ACTION_DIM,
-        num_tasks=NUM_TASKS,
+        num_tasks=len(checkpoint_task_names(payload)),
         device=device,
     )
     agent.load_state_dict(payload["agent"])

@@ -255,13 +255,17 @@ def save_trajectory_dataset(
     action_dim: int,
     num_tasks: int,
     config: dict[str, Any],
+    task_names: Sequence[str] | None = None,
 ) -> Path:
     """Write flat transitions [N] (whole episodes, contiguous, ending with ("next", "done")) as a dataset.
 
     The data are memory-mapped under `path/data`; `path/meta.json` (written last, atomically) holds
-    the version, dimensions, episode count, the producing `config` and file checksums, so a
-    dataset whose meta is missing was not finished.
+    the version, dimensions, episode count, the names its "task_index" values stand for
+    (`task_names`, one per index), the producing `config` and file checksums, so a dataset whose
+    meta is missing was not finished.
     """
+    if task_names is not None and len(task_names) != num_tasks:
+        raise DatasetError(f"task_names {list(task_names)} must name each of the {num_tasks} task indices")
     path = Path(path)
     if (path / DATASET_META).exists():
         raise DatasetError(f"{path}: a dataset already exists here; choose another path")
@@ -281,6 +285,7 @@ def save_trajectory_dataset(
         "obs_dim": int(obs_dim),
         "action_dim": int(action_dim),
         "num_tasks": int(num_tasks),
+        **({"task_names": list(task_names)} if task_names is not None else {}),
         "num_transitions": int(episodes.shape[0]),
         "num_episodes": int(done.sum()),
         "keys": sorted(str(k) for k in episodes.keys(True, True)),
@@ -289,6 +294,29 @@ def save_trajectory_dataset(
     }
     atomic_write_text(path / DATASET_META, json.dumps(meta, indent=2, sort_keys=True))
     return path
+
+
+def dataset_task_names(meta: dict[str, Any]) -> tuple[str, ...]:
+    """The task names of a dataset's "task_index" values; datasets without them used the five shipped tasks."""
+    from envs.tasks import TASK_NAMES
+
+    return tuple(meta.get("task_names") or TASK_NAMES[: int(meta.get("num_tasks", len(TASK_NAMES)))])
+
+
+def remap_task_index(data: TensorDictBase, meta: dict[str, Any], task_names: Sequence[str], path) -> TensorDictBase:
+    """`data` with its "task_index" values moved to their positions in `task_names`, matched by name."""
+    stored = dataset_task_names(meta)
+    absent = [name for name in stored if name not in task_names]
+    if absent:
+        raise DatasetError(
+            f"{path}: holds episodes of task(s) {absent}, which this run lacks (its tasks: {list(task_names)})"
+        )
+    lookup = torch.tensor([list(task_names).index(name) for name in stored], dtype=torch.long)
+    for key in ("task_index", ("next", "task_index")):
+        if key in data.keys(True, True):
+            index = data.get(key)
+            data.set(key, lookup.to(index.device)[index.long()].to(index.dtype))
+    return data
 
 
 def load_trajectory_dataset(

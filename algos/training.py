@@ -36,7 +36,7 @@ from algos.checkpoint import CheckpointManager
 from algos.distributed.group import init_data_parallel
 from algos.evaluation import RandomPolicy, flatten_metrics
 from algos.logging import QuietLogger, RunLogger
-from algos.registry import make_agent
+from algos.registry import checkpoint_task_names, make_agent
 from algos.replay import (
     REPLAY_DEVICE_CHOICES,
     SEGMENT_END_KEY,
@@ -46,13 +46,14 @@ from algos.replay import (
     make_replay_buffer,
     mark_column_ends,
     parse_replay_device,
+    remap_task_index,
     replay_device_for,
     sample_sequences,
     transitions_for_replay,
 )
 from envs.config import EnvConfig
-from envs.tasks import TASK_NAMES
-from envs.thrombonav_env import ACTION_DIM, NUM_TASKS, OBS_DIM, ThromboNavEnv
+from envs.tasks import TASK_NAMES, resolve_tasks, task_spec
+from envs.thrombonav_env import ACTION_DIM, OBS_DIM, ThromboNavEnv
 from kernels.checks import is_int, is_number, require_valid
 
 
@@ -169,7 +170,7 @@ def settings_from_config(cfg: dict[str, Any]) -> TrainSettings:
 
 
 def env_config_from_config(cfg: dict[str, Any]) -> EnvConfig:
-    """EnvConfig from `task` ("all", one of A1..A3R, or a list of them) and the `env` group's options."""
+    """EnvConfig from `task` ("all", a task, or a list of tasks) and the `env` group's options."""
     options = dict(cfg["env"].get("options") or {})
     patients = cfg["env"].get("patients", "all")
     if patients != "all":
@@ -178,15 +179,20 @@ def env_config_from_config(cfg: dict[str, Any]) -> EnvConfig:
     return EnvConfig.from_dict(options)
 
 
-def training_tasks(task: Any) -> tuple[str, ...]:
-    """The tasks of the `task` key: "all" (the five), one name, or a list of distinct names."""
+def training_tasks(task: Any) -> tuple:
+    """The tasks of the `task` key: "all" (the five shipped), one task, or a list of distinct tasks.
+
+    A task is a shipped name (A1 ... A3R) or a mapping with `name`, `start` and `target` vessels and
+    optional arc windows (`envs.tasks.task_from_spec`), e.g. `task=[A1,{name: LVA, start:
+    aortic_arch, target: left_vertebral}]`.
+    """
     if task == "all":
         return tuple(TASK_NAMES)
-    names = [task] if isinstance(task, str) else list(task) if isinstance(task, list | tuple) else None
-    valid = f"must be 'all', one of {', '.join(TASK_NAMES)}, or a list of them"
-    if not names or any(name not in TASK_NAMES for name in names) or len(set(names)) != len(names):
-        raise ValueError(f"task = {task!r} is invalid; {valid} without repeats")
-    return tuple(names)
+    specs = list(task) if isinstance(task, list | tuple) else [task]
+    try:
+        return tuple(task_spec(t) for t in resolve_tasks(specs))
+    except ValueError as err:
+        raise ValueError(f"task = {task!r} is invalid: {err}") from err
 
 
 def compose_config(overrides: list[str], config_name: str = "config") -> dict[str, Any]:
@@ -311,7 +317,7 @@ def train(cfg: dict[str, Any]) -> dict[str, Any]:
         algo_agent_config,
         obs_dim=OBS_DIM,
         action_dim=ACTION_DIM,
-        num_tasks=NUM_TASKS,
+        num_tasks=len(env_config.task_names),
         device=device,
     )
     if dp.rank > 0:  # the same agent on every rank; what a rank samples is its own
@@ -342,7 +348,7 @@ def train(cfg: dict[str, Any]) -> dict[str, Any]:
     resumed_from, seeded_transitions = None, 0
     if cfg.get("resume", False) and checkpoints.has_latest():
         saved = dp.load_latest(checkpoints, buffer, num_envs, settings.seed)  # this rank's shard and state
-        restore(saved, agent, env, random_policy, counters, algo_name, num_envs)
+        restore(saved, agent, env, random_policy, counters, algo_name, num_envs, env_config)
         mark_column_ends(buffer)
         resumed_from = counters.env_steps
     else:
@@ -352,7 +358,9 @@ def train(cfg: dict[str, Any]) -> dict[str, Any]:
                 file=sys.stderr,
             )
         for path in (cfg.get("replay", {}) or {}).get("seed_from", []) or []:
-            seeded_transitions += seed_buffer_from(buffer, path, num_envs, replay_keys, (dp.rank, dp.world_size))
+            seeded_transitions += seed_buffer_from(
+                buffer, path, num_envs, replay_keys, (dp.rank, dp.world_size), env_config.task_names
+            )
 
     logger_cfg = dict(cfg.get("logger", {}) or {})
     logger = (
@@ -489,10 +497,12 @@ def restore(
     counters: Counters,
     algo_name: str,
     num_envs: int,
+    env_config: EnvConfig,
 ) -> None:
     """Put a `latest.pt` payload back into the run's objects (the buffer is loaded by the manager)."""
     if payload["algo"] != algo_name:
         raise ValueError(f"checkpoint was written by algo {payload['algo']!r}; this run is {algo_name!r}")
+    check_same_tasks_and_patients(payload, env_config)
     if payload["num_envs"] != num_envs:
         raise ValueError(
             f"checkpoint has env.num_envs = {payload['num_envs']}; this run has {num_envs} "
@@ -507,18 +517,35 @@ def restore(
     env.base_env.episode_count[:] = payload["env_episode_count"]
 
 
+def check_same_tasks_and_patients(payload: dict[str, Any], env_config: EnvConfig) -> None:
+    """Refuse, by name, a checkpoint made for other tasks or patients than `env_config`'s."""
+    saved_tasks, run_tasks = list(checkpoint_task_names(payload)), list(env_config.task_names)
+    if saved_tasks != run_tasks:
+        raise ValueError(f"checkpoint was trained on tasks {saved_tasks}; this run has tasks {run_tasks}")
+    saved_patients = list((payload.get("env_config") or {}).get("patients", []))
+    if saved_patients != list(env_config.patients):
+        raise ValueError(
+            f"checkpoint was trained on patients {saved_patients}; this run has patients {list(env_config.patients)}"
+        )
+
+
 def seed_buffer_from(
-    buffer, path: str | Path, num_envs: int, extra_keys: tuple = (), part: tuple[int, int] = (0, 1)
+    buffer,
+    path: str | Path,
+    num_envs: int,
+    extra_keys: tuple = (),
+    part: tuple[int, int] = (0, 1),
+    task_names: tuple[str, ...] = tuple(TASK_NAMES),
 ) -> int:
     """Add a trajectory dataset (scripts/collect.py) to the replay buffer before training.
 
     Only the replay keys (`TRANSITION_KEYS` + `extra_keys`) are taken, so the stored layout matches
     what collection adds afterwards. `part` = (rank, world size): a data-parallel rank takes its
-    contiguous part of the dataset only.
+    contiguous part of the dataset only. Its "task_index" values are moved to this run's
+    `task_names` by name (a single-task dataset's index 0 becomes that task's index here).
     """
-    data, _ = load_trajectory_dataset(
-        path, expected_obs_dim=OBS_DIM, expected_action_dim=ACTION_DIM, expected_num_tasks=NUM_TASKS
-    )
+    data, meta = load_trajectory_dataset(path, expected_obs_dim=OBS_DIM, expected_action_dim=ACTION_DIM)
+    data = remap_task_index(data, meta, task_names, path)
     rank, world_size = part
     data = data[len(data) * rank // world_size : len(data) * (rank + 1) // world_size]
     keys = [k for k in TRANSITION_KEYS if k != SEGMENT_END_KEY] + list(extra_keys)

@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field, fields, replace
 
-from envs.anatomy.patients import list_patients
-from envs.tasks import TASK_NAMES
+from envs.anatomy.patients import list_patients, patient_path
+from envs.tasks import TASK_NAMES, Task, resolve_tasks, task_spec
 from kernels.checks import require_valid
 from kernels.rod_solver import RodSolverConfig
 
@@ -31,8 +32,16 @@ class EnvConfig:
     `translation_limit_mm_s` and `rotation_limit_deg_s`; one action is held for 1 / control_hz s.
     """
 
-    tasks: tuple[str, ...] = tuple(TASK_NAMES)
+    #: Shipped task names (A1 ... A3R) or tasks given by their vessels, mappings with `name`, `start`,
+    #: `target` and optional `start_window` / `target_window` (`envs.tasks.task_from_spec`). The
+    #: environment's "task_index" is the position in this list (or in `task_space`).
+    tasks: tuple[str | dict, ...] = tuple(TASK_NAMES)
+    #: Shipped patient ids (P01 ... P10) and paths to patient files or folders
+    #: (`scripts/import_patient.py`), mixed; paths are stored resolved (absolute).
     patients: tuple[str, ...] = field(default_factory=lambda: tuple(list_patients()))
+    #: The task names whose positions "task_index" reports, when they differ from `tasks`' own order:
+    #: an agent trained on other tasks (evaluation) sees its own indices. None: `tasks`' order.
+    task_space: tuple[str, ...] | None = None
     max_steps: int = 200
     control_hz: float = 7.5
     translation_limit_mm_s: float = 40.0
@@ -70,20 +79,25 @@ class EnvConfig:
     rod: RodSolverConfig = field(default_factory=RodSolverConfig)
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "tasks", tuple(self.tasks))
-        object.__setattr__(self, "patients", tuple(self.patients))
+        tasks = (self.tasks,) if isinstance(self.tasks, str | dict) else tuple(self.tasks)
+        object.__setattr__(self, "tasks", tuple(task_spec(task) for task in resolve_tasks(tasks)))
+        patients = (self.patients,) if isinstance(self.patients, str) else tuple(self.patients)
+        if not patients:
+            raise ValueError(f"patients must name at least one patient, e.g. one of {', '.join(list_patients())}")
+        resolved = tuple(str(patient_path(p) or p) for p in patients)
+        repeated = sorted({p for p in resolved if resolved.count(p) > 1})
+        if repeated:
+            raise ValueError(f"patients {list(patients)} repeat {repeated}; name each patient once")
+        object.__setattr__(self, "patients", resolved)
         object.__setattr__(self, "scale_range", tuple(float(s) for s in self.scale_range))
-        if not self.tasks:
-            raise ValueError(f"tasks must name at least one of {', '.join(TASK_NAMES)}")
-        for task in self.tasks:
-            if task not in TASK_NAMES:
-                raise ValueError(f"unknown task {task!r}; valid tasks are {', '.join(TASK_NAMES)}")
-        valid_patients = list_patients()
-        if not self.patients:
-            raise ValueError("patients must name at least one patient")
-        for pid in self.patients:
-            if pid not in valid_patients:
-                raise ValueError(f"unknown patient {pid!r}; valid patients are {', '.join(valid_patients)}")
+        if self.task_space is not None:
+            object.__setattr__(self, "task_space", tuple(self.task_space))
+            absent = [t.name for t in resolve_tasks(self.tasks) if t.name not in self.task_space]
+            if absent:
+                raise ValueError(
+                    f"task(s) {absent} are not in task_space {list(self.task_space)}: an agent trained on "
+                    f"{list(self.task_space)} has no task index for them"
+                )
         checks = [
             ("max_steps", isinstance(self.max_steps, int) and self.max_steps >= 1, "an int >= 1"),
             ("control_hz", self.control_hz > 0 and math.isfinite(self.control_hz), "> 0"),
@@ -106,6 +120,19 @@ class EnvConfig:
         lo, hi = self.scale_range if len(self.scale_range) == 2 else (math.nan, math.nan)
         checks.append(("scale_range", 0.5 <= lo <= hi <= 1.5, "a (low, high) pair within [0.5, 1.5]"))
         require_valid("EnvConfig.", checks, self)
+
+    @property
+    def task_list(self) -> tuple[Task, ...]:
+        """The tasks, `Task.index` being each one's "task_index" (its position in `task_names`)."""
+        tasks = resolve_tasks(self.tasks)
+        if self.task_space is None:
+            return tasks
+        return tuple(dataclasses.replace(t, index=self.task_space.index(t.name)) for t in tasks)
+
+    @property
+    def task_names(self) -> tuple[str, ...]:
+        """The names indexed by "task_index": `task_space`, else the tasks' own names in order."""
+        return self.task_space if self.task_space is not None else tuple(t.name for t in resolve_tasks(self.tasks))
 
     @property
     def dt(self) -> float:

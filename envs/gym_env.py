@@ -46,7 +46,6 @@ from tensordict import TensorDict
 
 from envs import GYM_ENV_ID  # noqa: F401  (re-exported: the registered id)
 from envs.config import EnvConfig
-from envs.tasks import TASK_NAMES
 from envs.thrombonav_env import ACTION_DIM, EPISODE_KEYS, OBS_DIM, ThromboNavEnv
 
 #: Bound of the observation box; see the module docstring.
@@ -103,9 +102,9 @@ def _step_info(env: ThromboNavEnv, td: TensorDict) -> dict[str, np.ndarray]:
     patient_index = td["patient_index"].cpu().numpy().astype(np.int64)
     return {
         "task_index": task_index,
-        "task": np.array([TASK_NAMES[i] for i in task_index], dtype=object),
+        "task": np.array([env.task_names[i] for i in task_index], dtype=object),
         "patient_index": patient_index,
-        "patient": np.array([env.config.patients[i] for i in patient_index], dtype=object),
+        "patient": np.array([env.patient_labels[i] for i in patient_index], dtype=object),
         "path_length_mm": td["path_length_mm"][:, 0].cpu().numpy().astype(np.float64),
         "tip_position_mm": td["tip_position_mm"].cpu().numpy().astype(np.float64),
         "inserted_length_mm": td["inserted_length_mm"].cpu().numpy().astype(np.float64),

@@ -14,8 +14,9 @@ Observation "observation" (E, 30) float32, all in the normalised image frame of
   [0:12]  tracking: catheter then guidewire, 3 points 2 mm apart from each tip, (u, v) each;
   [12:24] the same at the previous step;
   [24:26] the target; [26:30] the previous action.
-"task_index" (E,) int64 names the task for multi-task agents. Extra keys for metrics and research,
-not meant as policy input: "tip_position_mm", "inserted_length_mm", "path_length_mm",
+"task_index" (E,) int64 names the task for multi-task agents: its position in `task_names`
+(`EnvConfig.task_names`; the tasks' own order unless an agent's `task_space` is given). Extra keys
+for metrics and research, not meant as policy input: "tip_position_mm", "inserted_length_mm", "path_length_mm",
 "tip_contact_force_n", "patient_index", "norm_centre_mm", "norm_half_extent_mm" (to invert the
 normalisation), and the episode metrics "episode_*" (valid where done; zero elsewhere).
 
@@ -46,17 +47,17 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
-from envs.anatomy import load_patient
 from envs.anatomy.pathfinder import Pathfinder
+from envs.anatomy.patients import load_patient_spec, patient_label
 from envs.config import EnvConfig
 from envs.fluoroscopy import CArmView, normalisation_box, normalise
 from envs.relaxed_starts import RelaxedStarts
 from envs.simulation import BatchSimulator, EpisodeStart
-from envs.tasks import get_task
 from envs.tasks.tasks import VesselSample
 
 OBS_DIM = 30
 ACTION_DIM = 4
+#: The shipped tasks' count (the paper's five); an environment's own is len(env.task_names).
 NUM_TASKS = 5
 
 EPISODE_KEYS = (
@@ -110,8 +111,10 @@ class ThromboNavEnv(EnvBase):
         self.config = config
         self.num_envs = int(batch_size[0])
         self.view = CArmView(config.lao_rao_deg, config.cra_cau_deg)
-        self.patients = [load_patient(p) for p in config.patients]
-        self.tasks = [get_task(t) for t in config.tasks]
+        self.patients = [load_patient_spec(p) for p in config.patients]
+        self.patient_labels = [patient_label(p) for p in config.patients]
+        self.tasks = list(config.task_list)
+        self.task_names = config.task_names  # what each "task_index" value names
         for task in self.tasks:
             for vasc in self.patients:
                 task.check(vasc)  # a task a patient cannot serve fails here, not mid-episode
@@ -131,7 +134,7 @@ class ThromboNavEnv(EnvBase):
         f32 = torch.float32
         self.observation_spec = Composite(
             observation=Unbounded(shape=(e, OBS_DIM), dtype=f32, device=dev),
-            task_index=Categorical(NUM_TASKS, shape=shape, dtype=torch.int64, device=dev),
+            task_index=Categorical(len(self.task_names), shape=shape, dtype=torch.int64, device=dev),
             patient_index=Categorical(len(self.patients), shape=shape, dtype=torch.int64, device=dev),
             tip_position_mm=Unbounded(shape=(e, 3), dtype=f32, device=dev),
             inserted_length_mm=Unbounded(shape=(e, 2), dtype=f32, device=dev),

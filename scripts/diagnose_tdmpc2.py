@@ -49,7 +49,7 @@ def main() -> None:
     if source.payload["algo"] != "tdmpc2":
         parser.error(f"{args.checkpoint} is a {source.payload['algo']} agent; this diagnoses TD-MPC2's world model")
     agent = agent_from_checkpoint(source.payload)
-    env = make_env(evaluation_env_config([source]), args.num_envs, "cpu", args.seed, agent)
+    env = make_env(source.env_config(evaluation_env_config([source])), args.num_envs, "cpu", args.seed, agent)
     keys = [k for k in TRANSITION_KEYS if k != SEGMENT_END_KEY]
     records, transitions = run_episodes(env, agent.policy(explore=False), args.episodes, args.seed, record_keys=keys)
     result = world_model_diagnostics(agent, records, transitions)

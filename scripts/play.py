@@ -34,14 +34,13 @@ def build(args):
         overrides["scale_range"] = (args.scale, args.scale)
     if args.checkpoint is not None:
         from algos.checkpoint import load_checkpoint
-        from algos.registry import agent_from_checkpoint
+        from algos.registry import agent_from_checkpoint, checkpoint_env_config
         from algos.training import make_env
 
         payload = load_checkpoint(args.checkpoint)
-        env_values = dict(payload["env_config"], **overrides)
         agent = agent_from_checkpoint(payload)
         agent.eval()
-        env = make_env(EnvConfig.from_dict(env_values), 1, "cpu", args.seed, agent)
+        env = make_env(checkpoint_env_config(payload, **overrides), 1, "cpu", args.seed, agent)
         return env, agent.policy(explore=False), payload["algo"]
     env = ThromboNavEnv(batch_size=[1], config=EnvConfig(**overrides), seed=args.seed)
     if args.controller == "scripted":

@@ -12,15 +12,15 @@ generalisation test: train on 8, evaluate on 2); agents that trained on one of t
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 from algos.checkpoint import load_checkpoint
 from algos.evaluation import RandomPolicy, run_episodes
-from algos.registry import agent_from_checkpoint
+from algos.registry import agent_from_checkpoint, checkpoint_task_names
 from algos.training import make_env
-from envs.anatomy.patients import list_patients
+from envs.anatomy.patients import list_patients, patient_path
 from envs.config import EnvConfig
 from envs.tasks import TASK_NAMES
 from envs.thrombonav_env import ACTION_DIM
@@ -41,6 +41,13 @@ class AgentSource:
     @property
     def is_random(self) -> bool:
         return self.checkpoint is None
+
+    def env_config(self, env_config: EnvConfig) -> EnvConfig:
+        """`env_config` as this agent must see it: "task_index" in its own task indices (matched by
+        name; a task it was not trained on is refused by name). Random actions take it as it is."""
+        if self.is_random:
+            return env_config
+        return replace(env_config, task_space=checkpoint_task_names(self.payload))
 
     def describe(self) -> dict[str, Any]:
         if self.is_random:
@@ -79,15 +86,15 @@ def load_agent_sources(agents: Sequence[str], names: Sequence[str] | None = None
     return unique
 
 
-def _choose(value, trained: Sequence[str], every: Sequence[str], what: str) -> tuple[str, ...]:
+def _choose(value, trained: Sequence, every: Sequence[str], what: str) -> tuple:
+    """'trained', 'all' (the shipped ones) or the given list; `EnvConfig` checks each entry by name."""
     if value in (None, "trained"):
         return tuple(trained)
     if value == "all":
         return tuple(every)
-    chosen = (value,) if isinstance(value, str) else tuple(value)
-    unknown = [v for v in chosen if v not in every]
-    if unknown or not chosen:
-        raise ValueError(f"{what} = {value!r} is invalid; must be 'trained', 'all' or a list of {', '.join(every)}")
+    chosen = (value,) if isinstance(value, str | dict) else tuple(value)
+    if not chosen:
+        raise ValueError(f"{what} = {value!r} is invalid; must be 'trained', 'all' or a non-empty list")
     return chosen
 
 
@@ -103,6 +110,7 @@ def evaluation_env_config(
     if given, `options` (EnvConfig fields), and the fixed-episode settings."""
     first = next((s for s in sources if not s.is_random), None)
     base = dict(first.payload["env_config"]) if first is not None else asdict(EnvConfig())
+    base.pop("task_space", None)  # each agent's own task indices are set per agent (`AgentSource.env_config`)
     options = dict(options or {})
     forced = sorted(set(options) & set(EVALUATION_OPTIONS))
     if forced:
@@ -112,8 +120,9 @@ def evaluation_env_config(
         if patients not in (None, "trained"):
             raise ValueError(f"give either patients ({patients!r}) or held_out ({list(held_out)}), not both")
         patients = held_out
+        resolved = {str(patient_path(p) or p) for p in held_out}
         for source in sources:
-            seen = sorted(set(held_out) & set(source.describe().get("trained_patients", [])))
+            seen = sorted(resolved & set(source.describe().get("trained_patients", [])))
             if seen:
                 raise ValueError(f"agent {source.name!r} trained on held-out patient(s) {seen}")
     base["tasks"] = _choose(tasks, base["tasks"], TASK_NAMES, "tasks")
@@ -135,7 +144,7 @@ def evaluate_agents(
     out = {}
     for source in sources:
         agent = None if source.is_random else agent_from_checkpoint(source.payload, device)
-        env = make_env(env_config, num_envs, device, seed, agent)
+        env = make_env(source.env_config(env_config), num_envs, device, seed, agent)
         policy = RandomPolicy(ACTION_DIM, seed) if agent is None else agent.policy(explore=False)
         records, _ = run_episodes(env, policy, episodes, seed)
         env.close()

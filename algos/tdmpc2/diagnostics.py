@@ -105,9 +105,10 @@ def summarise_predictions(per_episode: list[tuple[dict, dict[str, np.ndarray]]])
     groups: dict[str, list] = defaultdict(list)
     for record, predictions in per_episode:
         groups["all"].append((record, predictions))
-        groups[TASK_NAMES[record["task_index"]]].append((record, predictions))
+        groups[record["task"]].append((record, predictions))
     out = {}
-    for group in ["all", *(t for t in TASK_NAMES if t in groups)]:
+    others = [t for t in groups if t != "all" and t not in TASK_NAMES]
+    for group in ["all", *(t for t in TASK_NAMES if t in groups), *others]:
         members = groups[group]
         cat = {key: np.concatenate([p[key] for _, p in members]) for key in members[0][1]}
         exact = [p for r, p in members if r["episode_success"] > 0.5 or p["terminated"][-1] > 0.5]

@@ -99,6 +99,41 @@ def load_patient(patient_id: str) -> Vasculature:
     return Vasculature.load_json(path)
 
 
+def patient_path(spec: str) -> Path | None:
+    """The patient file a patient spec names: None for a shipped id, else the JSON file itself or
+    the one patient JSON inside a folder (what `scripts/import_patient.py --out` writes).
+
+    Raises ValueError naming the spec and what is valid when it is neither.
+    """
+    if isinstance(spec, str) and spec in PATIENT_SPECS:
+        return None
+    valid = f"valid are the shipped ids {', '.join(PATIENT_SPECS)} or a patient file (.json) or a folder holding one"
+    if not isinstance(spec, str | Path) or not str(spec).strip():
+        raise ValueError(f"patient {spec!r} is invalid; {valid}")
+    path = Path(spec).expanduser()
+    if path.is_dir():
+        files = sorted(p for p in path.glob("*.json") if not p.name.lower().endswith(".mrk.json"))
+        if len(files) != 1:
+            found = ", ".join(p.name for p in files) or "none"
+            raise ValueError(f"patient folder {str(spec)!r} must hold exactly one patient .json file (found: {found})")
+        return files[0].resolve()
+    if path.is_file() and path.suffix.lower() == ".json":
+        return path.resolve()
+    raise ValueError(f"unknown patient {str(spec)!r}: not a shipped id, and no such .json file or folder; {valid}")
+
+
+def load_patient_spec(spec: str) -> Vasculature:
+    """The vasculature of a shipped id or of a patient file or folder (`patient_path`)."""
+    path = patient_path(spec)
+    return load_patient(spec) if path is None else Vasculature.load_json(path)
+
+
+def patient_label(spec: str) -> str:
+    """A short name for tables: the id of a shipped patient, else the patient file's name without .json."""
+    path = patient_path(spec)
+    return spec if path is None else path.stem
+
+
 def generate_patient(patient_id: str) -> Vasculature:
     """Make `patient_id` afresh with the generator (what the shipped file should contain)."""
     spec = PATIENT_SPECS[_check_id(patient_id)]

@@ -3,21 +3,29 @@
 from envs.tasks.tasks import (
     MIN_SAMPLING_LENGTH_MM,
     TASK_NAMES,
+    TASK_SPEC_KEYS,
     TASKS,
     TOP_OF_DESCENDING_AORTA,
     Task,
     VesselSample,
     get_task,
+    resolve_tasks,
     target_reached,
+    task_from_spec,
+    task_spec,
 )
 
 __all__ = [
     "MIN_SAMPLING_LENGTH_MM",
     "TASKS",
     "TASK_NAMES",
+    "TASK_SPEC_KEYS",
     "TOP_OF_DESCENDING_AORTA",
     "Task",
     "VesselSample",
     "get_task",
+    "resolve_tasks",
     "target_reached",
+    "task_from_spec",
+    "task_spec",
 ]

@@ -25,7 +25,9 @@ Choices made here, fixed for every patient:
 
 from __future__ import annotations
 
+import dataclasses
 import functools
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -112,11 +114,15 @@ class Task:
     description: str = ""
 
     def __post_init__(self) -> None:
+        if not isinstance(self.name, str) or not self.name.strip():
+            raise ValueError(f"task name must be a non-empty string, got {self.name!r}")
         for role, vessel in (("start_vessel", self.start_vessel), ("target_vessel", self.target_vessel)):
-            if vessel not in VESSEL_NAMES:
+            # Any vessel of a loaded patient may be named (imported patients carry extra vessels);
+            # whether the patient has it is checked when the task is bound to it (`check`).
+            if not isinstance(vessel, str) or not vessel.strip():
                 raise ValueError(
-                    f"task {self.name!r}: {role} {vessel!r} is not a vessel name; "
-                    f"valid: {', '.join(VESSEL_NAMES)}"
+                    f"task {self.name!r}: {role} {vessel!r} is not a vessel name; give a vessel of the "
+                    f"patients, e.g. one of {', '.join(VESSEL_NAMES)}"
                 )
         if self.start_vessel == self.target_vessel:
             raise ValueError(f"task {self.name!r}: start and target vessel are both {self.start_vessel!r}")
@@ -295,6 +301,79 @@ _TASK_LIST = (
 #: The five tasks by name, in the paper's order (`Task.index` is the position here).
 TASKS: dict[str, Task] = {task.name: task for task in _TASK_LIST}
 TASK_NAMES: tuple[str, ...] = tuple(TASKS)
+
+
+#: Keys of a task given in config by its vessels (`task_from_spec`), and whether each is required.
+TASK_SPEC_KEYS: dict[str, bool] = {
+    "name": True,
+    "start": True,
+    "target": True,
+    "start_window": False,
+    "target_window": False,
+    "description": False,
+}
+
+
+def task_from_spec(spec, index: int) -> Task:
+    """The task at position `index` of a task list: a shipped task's name, or a mapping with `name`,
+    `start` and `target` vessels and optional `start_window` / `target_window` arc fractions.
+
+    `Task.index`, the value of the environment's "task_index", is the position in the list, so a
+    task embedding has one row per task actually used.
+    """
+    if isinstance(spec, str):
+        return dataclasses.replace(get_task(spec), index=index)
+    if not isinstance(spec, Mapping):
+        raise ValueError(
+            f"task {spec!r} is invalid; give a task name ({', '.join(TASK_NAMES)}) or a mapping with "
+            f"keys {', '.join(TASK_SPEC_KEYS)} (e.g. {{name: LVA, start: aortic_arch, target: left_vertebral}})"
+        )
+    unknown = sorted(set(spec) - set(TASK_SPEC_KEYS))
+    missing = [key for key, required in TASK_SPEC_KEYS.items() if required and key not in spec]
+    if unknown or missing:
+        raise ValueError(
+            f"task {dict(spec)!r}: unknown key(s) {unknown} and missing key(s) {missing}; "
+            f"valid keys are {', '.join(TASK_SPEC_KEYS)} (name, start and target required)"
+        )
+    name = spec["name"]
+    if isinstance(name, str) and name.strip().lower() in {t.lower() for t in TASK_NAMES}:
+        raise ValueError(f"task {dict(spec)!r}: {name!r} is a shipped task's name; give the new task its own name")
+    return Task(
+        name,
+        index,
+        spec["start"],
+        spec["target"],
+        start_window=tuple(spec.get("start_window", (0.0, 1.0))),
+        target_window=tuple(spec.get("target_window", (0.0, 1.0))),
+        description=str(spec.get("description", f"{spec['start']} -> {spec['target']}")),
+    )
+
+
+def resolve_tasks(specs) -> tuple[Task, ...]:
+    """The tasks of a task list (`task_from_spec` for each), with distinct names, indexed by position."""
+    specs = [specs] if isinstance(specs, str | Mapping) else list(specs)
+    if not specs:
+        raise ValueError(f"tasks must name at least one task, e.g. one of {', '.join(TASK_NAMES)}")
+    tasks = tuple(task_from_spec(spec, index) for index, spec in enumerate(specs))
+    names = [task.name for task in tasks]
+    repeated = sorted({n for n in names if names.count(n) > 1})
+    if repeated:
+        raise ValueError(f"tasks {names} repeat {repeated}; every task needs its own name")
+    return tasks
+
+
+def task_spec(task: Task):
+    """What `task_from_spec` reads back: a shipped task's name, else its mapping (plain data for configs)."""
+    if task.name in TASKS and dataclasses.replace(TASKS[task.name], index=task.index) == task:
+        return task.name
+    return {
+        "name": task.name,
+        "start": task.start_vessel,
+        "target": task.target_vessel,
+        "start_window": list(task.start_window),
+        "target_window": list(task.target_window),
+        "description": task.description,
+    }
 
 
 def get_task(name: str) -> Task:

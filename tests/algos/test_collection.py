@@ -8,16 +8,17 @@ import torch
 from algos.checkpoint import save_checkpoint
 from algos.collection import collect_dataset
 from algos.registry import make_agent
-from algos.replay import DatasetError, load_trajectory_dataset, make_replay_buffer
+from algos.replay import DatasetError, load_trajectory_dataset, make_replay_buffer, remap_task_index
 from algos.training import seed_buffer_from
 from envs.config import EnvConfig
+from envs.tasks import TASK_NAMES
 
 AGENT = {"lstm_hidden_size": 8, "head_hidden_sizes": [16], "burn_in": 1, "horizon": 3}
 
 
 def test_collect_writes_a_dataset_that_seeds_a_buffer(tmp_path):
     torch.manual_seed(0)
-    agent = make_agent("sac", AGENT, obs_dim=30, action_dim=4, num_tasks=5)
+    agent = make_agent("sac", AGENT, obs_dim=30, action_dim=4, num_tasks=1)  # one task: one embedding row
     env_config = EnvConfig(tasks=("A3R",), patients=("P01",), max_steps=5, max_start_target_path_mm=60.0)
     payload = {
         "algo": "sac",
@@ -31,6 +32,12 @@ def test_collect_writes_a_dataset_that_seeds_a_buffer(tmp_path):
     data, meta = load_trajectory_dataset(tmp_path / "ds", expected_obs_dim=30, expected_action_dim=4)
     assert meta["num_episodes"] == 3 and meta["config"]["trained_env_steps"] == 123, meta
     assert meta["config"]["env_config"]["tasks"] == ["A3R"], meta["config"]["env_config"]["tasks"]
+    assert meta["task_names"] == ["A3R"] and set(data["task_index"].tolist()) == {0}, meta["task_names"]
+    # seeding a five-task run moves the single task's index 0 to A3R's position there, by name
+    moved = remap_task_index(data.clone(), meta, TASK_NAMES, tmp_path / "ds")
+    assert set(moved["task_index"].tolist()) == {TASK_NAMES.index("A3R")}
+    with pytest.raises(DatasetError, match=r"task\(s\) \['A3R'\], which this run lacks"):
+        remap_task_index(data.clone(), meta, ("A1", "A2L"), tmp_path / "ds")
     assert data.shape[0] == result["transitions"], f"{data.shape[0]} stored vs {result['transitions']} reported"
     done = data["next", "done"].reshape(-1)
     assert done[-1] and int(done.sum()) == 3, f"dataset episode ends {done.nonzero().flatten().tolist()}"

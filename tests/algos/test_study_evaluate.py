@@ -5,19 +5,37 @@ import json
 import subprocess
 import sys
 from collections import Counter
+from dataclasses import asdict
 from pathlib import Path
 
+import pytest
+
+from algos.study.episodes import AgentSource
 from algos.study.records import START_COLUMNS
 from algos.study.report import REPORT_FILES, run_evaluation
 from algos.training import compose_config, train
+from envs.config import EnvConfig
 
 REPO = Path(__file__).resolve().parents[2]
+
+
+def test_an_agent_sees_its_own_task_indices_and_untrained_tasks_are_refused_by_name():
+    trained = EnvConfig(tasks=("A1", "A3R"), patients=("P01",))
+    source = AgentSource("sac", Path("best.pt"), {"algo": "sac", "env_config": asdict(trained)})
+    only_a3r = source.env_config(EnvConfig(tasks=("A3R",), patients=("P01",)))
+    assert [t.index for t in only_a3r.task_list] == [1] and only_a3r.task_names == ("A1", "A3R")
+    with pytest.raises(ValueError, match=r"task\(s\) \['A2L'\] are not in task_space \['A1', 'A3R'\]"):
+        source.env_config(EnvConfig(tasks=("A2L", "A3R"), patients=("P01",)))
+    old_payload = {"algo": "sac", "env_config": {"tasks": ["A3R"], "patients": ["P01"]}}
+    legacy = AgentSource("sac", Path("old.pt"), old_payload)
+    # a checkpoint from before per-run task indices used the five shipped tasks' indices
+    assert legacy.env_config(EnvConfig(tasks=("A3R",), patients=("P01",))).task_list[0].index == 4
 
 
 def test_evaluate_script_runs_a_checkpoint_and_random_on_identical_episodes(tmp_path):
     run_dir = tmp_path / "run"
     overrides = ["algo=sac", "experiment=smoke", f"run_dir={run_dir}", "training.total_steps=40"]
-    overrides += ["training.steps_per_collect=10"]
+    overrides += ["training.steps_per_collect=10", "task=[A3L,A3R]"]
     overrides += ["training.eval_episodes=2", "logger.tensorboard=false", "logger.console=false"]
     train(compose_config(overrides))
     checkpoint = run_dir / "checkpoints" / "best.pt"

@@ -5,6 +5,7 @@ import signal
 import subprocess
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -19,6 +20,7 @@ from algos.replay import make_replay_buffer
 from algos.training import (
     Counters,
     RandomPolicy,
+    check_same_tasks_and_patients,
     compose_config,
     env_config_from_config,
     restore,
@@ -98,12 +100,13 @@ def test_kill_minus_9_then_resume_keeps_counters_replay_and_optimiser(tmp_path):
     cfg = compose_config(common)
     settings = settings_from_config(cfg)
     num_envs = cfg["env"]["num_envs"]
-    agent = make_agent("sac", cfg["algo"]["agent"], obs_dim=30, action_dim=4, num_tasks=5)
+    env_config = env_config_from_config(cfg)
+    agent = make_agent("sac", cfg["algo"]["agent"], obs_dim=30, action_dim=4, num_tasks=len(env_config.task_names))
     buffer = make_replay_buffer(settings.replay_capacity, num_envs, agent.sequence_length, settings.batch_size)
     payload = CheckpointManager(tmp_path / "checkpoints").load_latest(buffer)
     env_stub = SimpleNamespace(base_env=SimpleNamespace(episode_count=np.zeros(num_envs, dtype=np.int64)))
     counters = Counters()
-    restore(payload, agent, env_stub, RandomPolicy(4), counters, "sac", num_envs)
+    restore(payload, agent, env_stub, RandomPolicy(4), counters, "sac", num_envs, env_config)
     assert counters.env_steps == steps and len(buffer) == steps, f"counters {counters}, buffer {len(buffer)}"
     saved_opt = payload["agent_optimizer"]["optimizer"]["state"]
     opt = agent.optimizer_state()["optimizer"]["state"]
@@ -115,6 +118,10 @@ def test_kill_minus_9_then_resume_keeps_counters_replay_and_optimiser(tmp_path):
     assert (env_stub.base_env.episode_count == payload["env_episode_count"]).all(), "episode counters not restored"
     assert (env_stub.base_env.episode_count > 0).all(), "episode counters were never advanced"
     before = buffer[:].select("observation", "action", ("next", "reward")).clone()
+    # a resume with other tasks or patients is refused, by name
+    for changed, message in (({"tasks": ("A3L",)}, r"trained on tasks \['A3R'\]"), ({"patients": ("P02",)}, "P01")):
+        with pytest.raises(ValueError, match=message):
+            check_same_tasks_and_patients(payload, replace(env_config, **changed))
 
     # resume in a fresh process and finish the run
     run_train(tmp_path, "resume=true", *overrides[1:])
@@ -137,7 +144,7 @@ def test_kill_minus_9_then_resume_keeps_counters_replay_and_optimiser(tmp_path):
 @pytest.mark.parametrize(
     ("override", "message"),
     [
-        ("task=A9", "task = 'A9' is invalid; must be 'all', one of A1, A2L"),
+        ("task=A9", "task = 'A9' is invalid: unknown task 'A9'; valid tasks are A1, A2L"),
         ("training.total_steps=0", "total_steps = 0 is invalid; must be an int >= 1"),
         ("replay.storage=disk", "replay_storage = 'disk' is invalid"),
         ("replay.device=gpu", "replay_device = 'gpu' is invalid; must be 'auto', 'cpu', 'cuda' or 'cuda:N'"),

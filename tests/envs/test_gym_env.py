@@ -79,7 +79,9 @@ def test_vector_shapes_and_same_step_autoreset():
     assert vec.metadata["autoreset_mode"] == AutoresetMode.SAME_STEP
     obs, info = vec.reset(seed=7)
     assert obs.shape == (3, OBS_DIM) and obs.dtype == np.float32, f"{obs.shape} {obs.dtype}"
-    assert info["task_index"].tolist() == [4, 4, 4] and info["_task_index"].all()
+    # a single-task env: "task_index" is the position in its own task list, "task" the name
+    assert info["task_index"].tolist() == [0, 0, 0] and info["_task_index"].all()
+    assert info["task"].tolist() == ["A3R"] * 3
     zero = np.zeros((3, ACTION_DIM), dtype=np.float32)
     for step in range(1, 5):
         obs, rewards, terminated, truncated, info = vec.step(zero)

@@ -11,7 +11,16 @@ from scipy.stats import kstest
 from envs.anatomy.loaders import Curve, vasculature_from_curves
 from envs.anatomy.pathfinder import Pathfinder
 from envs.anatomy.vasculature import Vasculature, VasculatureError, Vessel
-from envs.tasks import TASK_NAMES, TASKS, TOP_OF_DESCENDING_AORTA, Task, get_task, target_reached
+from envs.tasks import (
+    TASK_NAMES,
+    TASKS,
+    TOP_OF_DESCENDING_AORTA,
+    Task,
+    get_task,
+    resolve_tasks,
+    target_reached,
+    task_spec,
+)
 from tests.envs.test_pathfinder import make_tree
 
 PATIENT_DIR = Path(__file__).resolve().parents[2] / "envs" / "anatomy" / "data"
@@ -63,12 +72,48 @@ def test_registry_lists_the_papers_five_tasks_in_order():
 def test_bad_task_names_and_definitions():
     with pytest.raises(ValueError, match=r"unknown task 'A4'; valid tasks are A1, A2L, A2R, A3L, A3R"):
         get_task("A4")
-    with pytest.raises(ValueError, match="start_vessel 'lcca' is not a vessel name"):
-        Task("X", 5, "lcca", "left_internal_carotid")
+    with pytest.raises(ValueError, match="start_vessel '' is not a vessel name"):
+        Task("X", 5, "", "left_internal_carotid")
     with pytest.raises(ValueError, match=r"target_window \(0.6, 0.2\) must satisfy 0 <= low < high <= 1"):
         Task("X", 5, "left_common_carotid", "left_internal_carotid", target_window=(0.6, 0.2))
     with pytest.raises(ValueError, match="start and target vessel are both"):
         Task("X", 5, "left_common_carotid", "left_common_carotid")
+
+
+def test_tasks_given_by_their_vessels_are_indexed_by_position_and_read_back():
+    lva = {"name": "LVA", "start": "aortic_arch", "target": "left_vertebral", "target_window": [0.5, 1.0]}
+    tasks = resolve_tasks(["A3L", lva])
+    assert [(t.name, t.index) for t in tasks] == [("A3L", 0), ("LVA", 1)]
+    assert tasks[1].target_window == (0.5, 1.0) and tasks[1].start_vessel == "aortic_arch"
+    assert TASKS["A3L"].index == 3  # the shipped list keeps the paper's order
+    specs = [task_spec(t) for t in tasks]
+    assert specs[0] == "A3L" and specs[1]["name"] == "LVA"
+    assert resolve_tasks(specs) == tasks
+
+
+@pytest.mark.parametrize(
+    ("spec", "message"),
+    [
+        ({"name": "X", "start": "aortic_arch"}, r"missing key\(s\) \['target'\]"),
+        ({"name": "X", "start": "a", "target": "b", "goal": 1}, r"unknown key\(s\) \['goal'\]"),
+        ({"name": "a2l", "start": "aortic_arch", "target": "left_vertebral"}, "is a shipped task's name"),
+        (3, "give a task name"),
+    ],
+)
+def test_bad_task_specs_are_named(spec, message):
+    with pytest.raises(ValueError, match=message):
+        resolve_tasks([spec])
+
+
+def test_repeated_task_names_are_refused():
+    with pytest.raises(ValueError, match=r"repeat \['A1'\]"):
+        resolve_tasks(["A1", "A1"])
+
+
+def test_a_custom_task_on_a_vessel_the_patient_lacks_fails_when_bound(tree):
+    (task,) = resolve_tasks([{"name": "X", "start": "aortic_arch", "target": "basilar"}])
+    with pytest.raises(VasculatureError, match="task X needs 'basilar'"):
+        task.check(tree)
 
 
 # --------------------------------------------------------------------------- binding
