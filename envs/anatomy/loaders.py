@@ -29,12 +29,14 @@ from __future__ import annotations
 
 import json
 import re
-from collections.abc import Mapping, Sequence
+import warnings
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from envs.anatomy.pathfinder import cycle_junctions
 from envs.anatomy.vasculature import (
     ATTACH_TOLERANCE_RADII,
     FORMAT_NAME,
@@ -42,6 +44,7 @@ from envs.anatomy.vasculature import (
     Vasculature,
     VasculatureError,
     Vessel,
+    is_extra_vessel,
 )
 
 #: Accepted alternative names, per canonical vessel (the canonical name itself is always accepted).
@@ -120,6 +123,19 @@ def canonical_vessel_name(label: str, where: str = "<label>") -> str:
     return canonical
 
 
+def own_vessel_name(label: str) -> str:
+    """The vessel a curve's own name gives: canonical if the name (or, for Slicer-style names such
+    as "Centerline curve - LCCA", the part after the last " - ") is a canonical name or alias,
+    else the name itself, which makes the curve an extra vessel."""
+    label = str(label).strip()
+    for candidate in (label, label.rsplit(" - ", 1)[-1] if " - " in label else None):
+        if candidate:
+            canonical = _ALIAS_LOOKUP.get(_normalise_label(candidate))
+            if canonical is not None:
+                return canonical
+    return label
+
+
 @dataclass
 class Curve:
     """One named centerline read from a file, before the tree is inferred."""
@@ -128,6 +144,9 @@ class Curve:
     points_mm: np.ndarray
     radii_mm: np.ndarray
     where: str
+    #: The curve's own name in the file (markup name/label, vtp cell name) and the file it is in.
+    label: str = ""
+    file: str = ""
 
 
 # --------------------------------------------------------------------------- entry point
@@ -147,6 +166,54 @@ def _file_kind(path: Path) -> str:
     )
 
 
+def read_curves(
+    path: str | Path, *, coordinate_system: str | None = None, units: str | None = None
+) -> tuple[list[Curve], dict]:
+    """The centerline curves of a Slicer `.mrk.json` (file or folder) or a `.vtp`, before labelling.
+
+    Each `Curve` carries its own name (`label`), its file and the vessel that name gives
+    (`own_vessel_name`). Returns (curves, metadata about the source). `import_patient.py` draws
+    these to help a user write a label map; `load_vasculature` labels them and infers the tree.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise VasculatureError(f"{path}: no such file or folder")
+    if coordinate_system is not None and str(coordinate_system).upper() not in COORDINATE_SYSTEMS:
+        raise VasculatureError(
+            f"coordinate_system {coordinate_system!r} is not supported; use one of {', '.join(COORDINATE_SYSTEMS)}"
+        )
+    if units is not None and units not in UNIT_TO_MM:
+        raise VasculatureError(f"units {units!r} is not supported; use one of {', '.join(UNIT_TO_MM)}")
+    kind = _file_kind(path)
+    if kind == "json":
+        data = _read_json(path)
+        if not (isinstance(data, Mapping) and "markups" in data and data.get("format") != FORMAT_NAME):
+            raise VasculatureError(f"{path}: a thrombonav patient file, not centerline curves")
+        kind = "markups"
+
+    def reject(option: str, value, reason: str) -> None:
+        if value is not None:
+            raise VasculatureError(f"{path}: option {option}={value!r} does not apply: {reason}")
+
+    if kind in ("markups", "folder"):
+        reject("coordinate_system", coordinate_system, "markups declare their coordinateSystem")
+        reject("units", units, "markups declare their coordinateUnits")
+        if kind == "folder":
+            files = sorted(p for p in path.iterdir() if p.name.lower().endswith(".mrk.json"))
+            if not files:
+                present = sorted(p.name for p in path.iterdir())[:8]
+                raise VasculatureError(
+                    f"{path}: folder holds no .mrk.json files (it holds {', '.join(present) or 'nothing'}); "
+                    "expected Slicer markups curves, one or more per file, as Extract Centerline exports them"
+                )
+        else:
+            files = [path]
+        curves = [curve for file in files for curve in _read_markups(file)]
+        return curves, {"loaded_from": "slicer_markups", "files": [f.name for f in files]}
+    curves, frame = _read_vtp(path, coordinate_system, units)
+    return curves, {"loaded_from": "vtp_centerline_model", **frame}
+
+
 def load_vasculature(
     path: str | Path,
     *,
@@ -154,6 +221,7 @@ def load_vasculature(
     name: str | None = None,
     coordinate_system: str | None = None,
     units: str | None = None,
+    names: Mapping[str, str] | str | Path | None = None,
 ) -> Vasculature:
     """Load a vasculature from our JSON, a Slicer `.mrk.json` (file or folder) or a `.vtp` centerline model.
 
@@ -164,56 +232,217 @@ def load_vasculature(
       Slicer's default for model files). Markups carry theirs (`coordinateSystem`, LPS if absent).
     - `units`: "mm", "cm", "m" or "um" for `.vtp` files (default mm; Vascular Model Repository
       models are in cm). Markups carry theirs (`coordinateUnits`, mm if absent).
+    - `names`: a label map (markups, vtp only), see `apply_label_map`: a dict, or a JSON or
+      YAML file, from curve name (or file name) to vessel name. Mapping several curves to one
+      vessel merges them, in the order they continue each other.
 
-    The `.vtp` structure accepted is described in `_read_vtp`; parents and directions are
-    inferred by `vasculature_from_curves`.
+    Curves whose name gives no canonical vessel (`own_vessel_name`) and that the map does not
+    name stay in the tree as extra vessels named after the curve. The `.vtp` structure accepted
+    is described in `_read_vtp`; parents and directions are inferred by `vasculature_from_curves`,
+    which also measures arch type and branching where the named vessels allow it.
     """
     path = Path(path)
     if not path.exists():
         raise VasculatureError(f"{path}: no such file or folder")
-    if coordinate_system is not None and str(coordinate_system).upper() not in COORDINATE_SYSTEMS:
-        raise VasculatureError(
-            f"coordinate_system {coordinate_system!r} is not supported; "
-            f"use one of {', '.join(COORDINATE_SYSTEMS)}"
-        )
-    if units is not None and units not in UNIT_TO_MM:
-        raise VasculatureError(f"units {units!r} is not supported; use one of {', '.join(UNIT_TO_MM)}")
-
-    kind = _file_kind(path)
     default_name = re.sub(r"(\.mrk)?\.(json|vtp)$", "", path.name, flags=re.IGNORECASE)
     label = name if name is not None else default_name
-
-    def reject(option: str, value, reason: str) -> None:
-        if value is not None:
-            raise VasculatureError(f"{path}: option {option}={value!r} does not apply: {reason}")
-
-    if kind == "json":
+    if _file_kind(path) == "json":
         data = _read_json(path)
-        if isinstance(data, Mapping) and "markups" in data and data.get("format") != FORMAT_NAME:
-            kind = "markups"  # a markups file saved without the .mrk part of the extension
-        else:
-            for option, value in (("root", root), ("coordinate_system", coordinate_system), ("units", units)):
-                reject(option, value, "thrombonav JSON stores parents, the LPS frame and mm explicitly")
+        if not (isinstance(data, Mapping) and "markups" in data and data.get("format") != FORMAT_NAME):
+            for option, value in (
+                ("root", root),
+                ("coordinate_system", coordinate_system),
+                ("units", units),
+                ("names", names),
+            ):
+                if value is not None:
+                    raise VasculatureError(
+                        f"{path}: option {option}={value!r} does not apply: thrombonav JSON stores "
+                        "names, parents, the LPS frame and mm explicitly"
+                    )
             vasculature = Vasculature.from_dict(data, source=str(path))
             if name is not None:
                 vasculature.name = name
             return vasculature
-
-    if kind in ("markups", "folder"):
-        reject("coordinate_system", coordinate_system, "markups declare their coordinateSystem")
-        reject("units", units, "markups declare their coordinateUnits")
-        if kind == "folder":
-            files = sorted(p for p in path.iterdir() if p.name.lower().endswith(".mrk.json"))
-            if not files:
-                raise VasculatureError(f"{path}: folder holds no .mrk.json files")
-        else:
-            files = [path]
-        curves = [curve for file in files for curve in _read_markups(file)]
-        metadata = {"loaded_from": "slicer_markups", "files": [f.name for f in files]}
-    else:
-        curves, frame = _read_vtp(path, coordinate_system, units)
-        metadata = {"loaded_from": "vtp_centerline_model", **frame}
+    curves, metadata = read_curves(path, coordinate_system=coordinate_system, units=units)
+    if names is not None:
+        label_map, map_source = load_label_map(names, where=f"{path}: label map")
+        curves = apply_label_map(curves, label_map, map_source=map_source, source=str(path))
+        metadata["label_map"] = map_source
+    check_plausible_units(curves, str(path))
     return vasculature_from_curves(curves, name=label, source=str(path), root=root, metadata=metadata)
+
+
+# --------------------------------------------------------------------------- label maps
+def load_label_map(names: Mapping[str, str] | str | Path, where: str = "<label map>") -> tuple[dict[str, str], str]:
+    """A label map and where it came from: a dict as given, or a `.json`, `.yaml` or `.yml` file.
+
+    The format is one flat mapping, curve name (or file name) to vessel name, e.g. in YAML::
+
+        "Centerline curve (0)": right_common_femoral
+        "Centerline curve (7)": left_subclavian     # two pieces of one vessel:
+        "Centerline curve (8)": left_subclavian     #   merged where they meet
+        "Centerline curve - LCCA": LCCA             # aliases are accepted
+
+    Values are canonical vessel names or `VESSEL_ALIASES`; curves not named stay extra vessels.
+    `where` names a dict map in errors.
+    """
+    if isinstance(names, Mapping):
+        data, source = dict(names), where
+    elif isinstance(names, str | Path):
+        path = Path(names)
+        source = str(path)
+        if not path.is_file():
+            raise VasculatureError(f"{path}: label map not found (expected a .json, .yaml or .yml file)")
+        suffix = path.suffix.lower()
+        if suffix == ".json":
+            data = _read_json(path)
+        elif suffix in (".yaml", ".yml"):
+            import yaml
+
+            try:
+                data = yaml.safe_load(path.read_text(encoding="utf-8"))
+            except yaml.YAMLError as err:
+                raise VasculatureError(f"{path}: not valid YAML ({err})") from err
+        else:
+            raise VasculatureError(f"{path}: label map must be .json, .yaml or .yml, got {path.suffix!r}")
+    else:
+        raise VasculatureError(f"names must be a dict or a label-map file path, got {type(names).__name__}")
+    if not isinstance(data, Mapping) or not data:
+        raise VasculatureError(
+            f"{source}: a label map is a non-empty mapping from curve name to vessel name, got {data!r:.80}"
+        )
+    for key, value in data.items():
+        if not isinstance(key, str) or not isinstance(value, str):
+            raise VasculatureError(
+                f"{source}: entry {key!r}: {value!r}: curve names and vessel names must both be strings"
+            )
+    return {str(k): str(v) for k, v in data.items()}, source
+
+
+def _file_stem(file: str) -> str:
+    return re.sub(r"(\.mrk)?\.(json|vtp)$", "", Path(file).name, flags=re.IGNORECASE)
+
+
+def apply_label_map(
+    curves: Sequence[Curve], label_map: Mapping[str, str], *, map_source: str, source: str
+) -> list[Curve]:
+    """Rename curves by `label_map` and merge the curves it maps to one vessel.
+
+    A key names a curve by its own name, else by its file name (with or without `.mrk.json`,
+    for a file holding one curve). Every key must name exactly one curve and every value must be
+    a canonical vessel name or alias. Curves mapped to one vessel must continue each other: they
+    are chained end to end (each piece turned as needed), every joint within one lumen radius
+    (ATTACH_TOLERANCE_RADII) of the next piece's end; a repeated joint point is merged.
+    """
+    by_label: dict[str, list[int]] = {}
+    by_file: dict[str, list[int]] = {}
+    for i, curve in enumerate(curves):
+        by_label.setdefault(curve.label, []).append(i)
+        for key in {Path(curve.file).name, _file_stem(curve.file)}:
+            by_file.setdefault(key, []).append(i)
+    assigned: dict[int, tuple[str, str]] = {}  # curve index -> (vessel, key)
+    for key, value in label_map.items():
+        where = f"{map_source}: entry {key!r}"
+        matches = by_label.get(key) or by_file.get(key)
+        if not matches:
+            known = ", ".join(repr(c.label) for c in curves)
+            raise VasculatureError(
+                f"{where} names no curve of {source}; its curves are {known} (file names are accepted too)"
+            )
+        if len(matches) > 1:
+            raise VasculatureError(
+                f"{where} matches {len(matches)} curves ({', '.join(curves[i].where for i in matches)}); "
+                "name each curve by its own name"
+            )
+        vessel = canonical_vessel_name(value, where)
+        i = matches[0]
+        if i in assigned:
+            raise VasculatureError(f"{where}: curve {curves[i].label!r} is already mapped by entry {assigned[i][1]!r}")
+        assigned[i] = (vessel, key)
+    groups: dict[str, list[tuple[Curve, bool]]] = {}
+    for i, curve in enumerate(curves):
+        vessel = assigned[i][0] if i in assigned else curve.name
+        renamed = Curve(vessel, curve.points_mm, curve.radii_mm, curve.where, curve.label, curve.file)
+        groups.setdefault(vessel, []).append((renamed, i in assigned))
+    out: list[Curve] = []
+    for vessel, pieces in groups.items():
+        if len(pieces) > 1 and all(mapped for _, mapped in pieces):
+            out.append(_merge_pieces(vessel, [c for c, _ in pieces], map_source))
+        else:
+            out.extend(c for c, _ in pieces)  # duplicates are reported by vasculature_from_curves
+    return out
+
+
+def _merge_pieces(vessel: str, pieces: Sequence[Curve], map_source: str) -> Curve:
+    cleaned = [_clean_curve(p) for p in pieces]
+    points, radii = cleaned[0].points_mm, cleaned[0].radii_mm
+    used, remaining = [cleaned[0]], list(cleaned[1:])
+    while remaining:
+        best = None  # (gap, index, append at the chain's end, flip the piece)
+        nearest = []
+        for i, piece in enumerate(remaining):
+            closest = np.inf
+            for at_end in (True, False):
+                for flip in (False, True):
+                    p_pts = piece.points_mm[::-1] if flip else piece.points_mm
+                    p_rad = piece.radii_mm[::-1] if flip else piece.radii_mm
+                    chain_k, piece_k = (-1, 0) if at_end else (0, -1)
+                    gap = float(np.linalg.norm(points[chain_k] - p_pts[piece_k]))
+                    limit = ATTACH_TOLERANCE_RADII * min(float(radii[chain_k]), float(p_rad[piece_k]))
+                    closest = min(closest, gap)
+                    if gap <= limit + 1e-6 and (best is None or gap < best[0]):
+                        best = (gap, i, at_end, flip)
+            nearest.append(closest)
+        if best is None:
+            gaps = "; ".join(
+                f"{p.where} ends {d:.2f} mm from the nearest end of {', '.join(u.where for u in used)}"
+                for p, d in zip(remaining, nearest, strict=True)
+            )
+            raise VasculatureError(
+                f"{map_source}: curves mapped to {vessel!r} do not touch: {gaps}; pieces of one vessel "
+                f"must continue each other end to end (within {ATTACH_TOLERANCE_RADII:g} lumen radius)"
+            )
+        gap, i, at_end, flip = best
+        piece = remaining.pop(i)
+        used.append(piece)
+        p_pts = piece.points_mm[::-1] if flip else piece.points_mm
+        p_rad = piece.radii_mm[::-1] if flip else piece.radii_mm
+        if at_end:
+            skip = 1 if gap <= DUPLICATE_POINT_MM else 0
+            points, radii = np.concatenate([points, p_pts[skip:]]), np.concatenate([radii, p_rad[skip:]])
+        else:
+            keep = len(p_pts) - (1 if gap <= DUPLICATE_POINT_MM else 0)
+            points, radii = np.concatenate([p_pts[:keep], points]), np.concatenate([p_rad[:keep], radii])
+    where = " + ".join(p.where for p in used)
+    return Curve(vessel, points, radii, where, " + ".join(p.label for p in used), used[0].file)
+
+
+#: Plausible lumen radii (mm) of the largest vessel in an export: an adult aorta is 10-18 mm in
+#: radius, a common carotid 3-4 mm, an internal carotid about 2.3 mm (Krejza et al., Stroke
+#: 2006). An export whose largest radius is below the low bound is almost surely in cm (or m)
+#: while declaring mm; above the high bound, in micrometres.
+PLAUSIBLE_MAX_RADIUS_MM = (1.0, 60.0)
+
+
+def check_plausible_units(curves: Sequence[Curve], source: str) -> None:
+    """Reject an export whose lumen sizes are off by a unit factor, naming the largest curve."""
+    if not curves:
+        return
+    biggest = max(curves, key=lambda c: float(np.max(c.radii_mm)) if len(c.radii_mm) else 0.0)
+    largest = float(np.max(biggest.radii_mm)) if len(biggest.radii_mm) else 0.0
+    low, high = PLAUSIBLE_MAX_RADIUS_MM
+    if largest < low:
+        raise VasculatureError(
+            f"{source}: the largest lumen radius is {largest:.3g} mm ({biggest.where}); arteries large "
+            f"enough to navigate are {low:g}-{high:g} mm, so the curves look like cm or m declared as mm: "
+            "set coordinateUnits (markups) or units (vtp) to what the file holds"
+        )
+    if largest > high:
+        raise VasculatureError(
+            f"{source}: the largest lumen radius is {largest:.3g} mm ({biggest.where}); arteries are at "
+            f"most {high:g} mm, so the curves look like um declared as mm: set coordinateUnits or units"
+        )
 
 
 def _read_json(path: Path):
@@ -229,9 +458,7 @@ def _unit_factor(value, where: str, what: str) -> float:
     if isinstance(value, list | tuple) and value and all(v == value[0] for v in value):
         value = value[0]
     if not isinstance(value, str) or value.strip().lower() not in UNIT_TO_MM:
-        raise VasculatureError(
-            f"{where}: {what} {value!r} is not supported; use one of {', '.join(UNIT_TO_MM)}"
-        )
+        raise VasculatureError(f"{where}: {what} {value!r} is not supported; use one of {', '.join(UNIT_TO_MM)}")
     return UNIT_TO_MM[value.strip().lower()]
 
 
@@ -266,7 +493,7 @@ def _read_markups(path: Path) -> list[Curve]:
                 f"{where}: curve has no 'name' or 'label'; a file with several curves must name each one"
             )
         where = f"{where} ({label!r})"
-        vessel = canonical_vessel_name(str(label), where)
+        vessel = own_vessel_name(str(label))
 
         system = str(markup.get("coordinateSystem", "LPS")).upper()
         if system not in COORDINATE_SYSTEMS:
@@ -287,13 +514,11 @@ def _read_markups(path: Path) -> list[Curve]:
             except (TypeError, ValueError):
                 xyz = []
             if len(xyz) != 3:
-                raise VasculatureError(
-                    f"{where}: controlPoints[{j}] has no 3-number 'position' (got {position!r})"
-                )
+                raise VasculatureError(f"{where}: controlPoints[{j}] has no 3-number 'position' (got {position!r})")
             positions.append(xyz)
         points = _frame_to_patient(np.array(positions, dtype=np.float64).reshape(-1, 3) * factor, system)
         radii = _markup_radii(markup, control_points, where, factor)
-        curves.append(Curve(vessel, points, radii, where))
+        curves.append(Curve(vessel, points, radii, where, str(label).strip(), str(path)))
     return curves
 
 
@@ -310,9 +535,7 @@ def _markup_radii(markup: Mapping, control_points: list, where: str, coordinate_
         if values is None:
             continue
         try:
-            radii = np.array(
-                [float(v[0]) if isinstance(v, list | tuple) and len(v) == 1 else float(v) for v in values]
-            )
+            radii = np.array([float(v[0]) if isinstance(v, list | tuple) and len(v) == 1 else float(v) for v in values])
         except (TypeError, ValueError) as err:
             raise VasculatureError(f"{where}: measurements[{k}] ({title!r}) has non-numeric values") from err
         if len(radii) != count:
@@ -401,9 +624,7 @@ def _read_vtp(path: Path, coordinate_system: str | None, units: str | None) -> t
         )
     line_count = polydata.GetNumberOfLines()
     if line_count == 0:
-        raise VasculatureError(
-            f"{path}: has no line cells; a centerline model stores each vessel as a polyline"
-        )
+        raise VasculatureError(f"{path}: has no line cells; a centerline model stores each vessel as a polyline")
 
     points = vtk_to_numpy(polydata.GetPoints().GetData()).astype(np.float64)
     radius_array, radius_name = _find_array(polydata.GetPointData(), VTP_RADIUS_ARRAYS)
@@ -457,9 +678,7 @@ def _read_vtp(path: Path, coordinate_system: str | None, units: str | None) -> t
     space = space or "LPS"
     sidecar_units = sidecar.get("units") if sidecar else None
     if units is not None and sidecar_units is not None and sidecar_units != units:
-        raise VasculatureError(
-            f"{sidecar_path}: declares units {sidecar_units!r} but units={units!r} was passed"
-        )
+        raise VasculatureError(f"{sidecar_path}: declares units {sidecar_units!r} but units={units!r} was passed")
     unit = units or sidecar_units or "mm"
     factor = _unit_factor(unit, str(sidecar_path if sidecar_units else path), "units")
     points = _frame_to_patient(points * factor, space)
@@ -468,7 +687,7 @@ def _read_vtp(path: Path, coordinate_system: str | None, units: str | None) -> t
     curves: list[Curve] = []
     for j, (label, ids) in enumerate(zip(names, cells, strict=True)):
         where = f"{path}: line cell {j} ({label!r}, name from {name_source})"
-        vessel = canonical_vessel_name(str(label), where)
+        vessel = own_vessel_name(str(label))
         if curves and curves[-1].name == vessel:
             previous = curves[-1]
             if np.linalg.norm(previous.points_mm[-1] - points[ids[0]]) <= DUPLICATE_POINT_MM:
@@ -480,7 +699,7 @@ def _read_vtp(path: Path, coordinate_system: str | None, units: str | None) -> t
                 f"{where}: continues vessel {vessel!r} of the previous cell but does not start "
                 "where it ends; give each vessel one polyline (or consecutive pieces joined end to start)"
             )
-        curves.append(Curve(vessel, points[ids], radii[ids], where))
+        curves.append(Curve(vessel, points[ids], radii[ids], where, str(label).strip(), str(path)))
     return curves, {"coordinate_system": space, "units": unit}
 
 
@@ -515,9 +734,7 @@ def _clean_curve(curve: Curve) -> Curve:
         keep = np.concatenate([[True], np.linalg.norm(np.diff(points, axis=0), axis=1) > DUPLICATE_POINT_MM])
         points, radii = points[keep], radii[keep]
     if len(points) < 2:
-        raise VasculatureError(
-            f"{curve.where}: needs at least 2 distinct centerline points, got {len(points)}"
-        )
+        raise VasculatureError(f"{curve.where}: needs at least 2 distinct centerline points, got {len(points)}")
     return Curve(curve.name, points, radii, curve.where)
 
 
@@ -558,13 +775,14 @@ def vasculature_from_curves(
         if curve.name in cleaned:
             raise VasculatureError(
                 f"{source}: duplicated vessel {curve.name!r}: in {cleaned[curve.name].where} "
-                f"and in {curve.where}"
+                f"and in {curve.where}; to merge pieces of one vessel, map each of them to it in a "
+                "label map (names=...)"
             )
         cleaned[curve.name] = _clean_curve(curve)
     if not cleaned:
         raise VasculatureError(f"{source}: no vessel centerlines found")
     if root is not None:
-        root_name = canonical_vessel_name(root, f"{source}: option root")
+        root_name = root if root in cleaned else canonical_vessel_name(root, f"{source}: option root")
         if root_name not in cleaned:
             raise VasculatureError(f"{source}: root {root!r} is not among the vessels ({', '.join(cleaned)})")
     elif "right_common_femoral" in cleaned:
@@ -622,7 +840,9 @@ def vasculature_from_curves(
             lines = []
             for v in (n for n in names if n not in parents):
                 dist, u = min((nearest[(v, e, u)][0], u) for e in (0, 1) for u in parents)
-                lines.append(f"{v!r} ({cleaned[v].where}) is {dist:.2f} mm from {u!r}")
+                lines.append(
+                    f"{v!r} ({cleaned[v].where}) is {dist:.2f} mm from {u!r}{_unit_hint(cleaned[v], cleaned, parents)}"
+                )
             raise VasculatureError(
                 f"{source}: disconnected vessels (no end within {ATTACH_TOLERANCE_RADII:g} lumen radius of "
                 f"the tree grown from {root_name!r}): " + "; ".join(lines)
@@ -636,8 +856,51 @@ def vasculature_from_curves(
         parents[v] = parent
         depth[v] = depth[parent] + 1
 
-    order = [n for n in VESSEL_NAMES if n in cleaned]
+    order = [n for n in VESSEL_NAMES if n in cleaned] + [n for n in names if is_extra_vessel(n)]
     vessels = {n: Vessel(n, cleaned[n].points_mm, cleaned[n].radii_mm, parents[n]) for n in order}
     info = dict(metadata or {})
     info["reversed_vessels"] = sorted(reversed_names)
-    return Vasculature(name=name, vessels=vessels, metadata=info, source=source)
+    info["curves"] = {n: cleaned[n].label or n for n in order}
+    vasculature = Vasculature(name=name, vessels=vessels, metadata=info, source=source)
+
+    # The one place a cycle is cut: each vessel has one parent, so a second junction (a vertebral
+    # ending in the basilar that the other vertebral feeds) is not an edge of the route graph.
+    # Its lumen stays (both vessels are walls); it is named in a warning and in the metadata.
+    junctions = cycle_junctions(vasculature)
+    for junction in junctions:
+        warnings.warn(
+            f"{source}: the junction where {junction['vessel']!r} ({junction['end']} point) meets "
+            f"{', '.join(map(repr, junction['touches']))} closes a cycle; it is kept as wall but left out of the route "
+            f"graph (paths between them go {junction['path_mm']:.0f} mm around the tree instead of "
+            f"{junction['gap_mm']:.1f} mm across)",
+            stacklevel=2,
+        )
+    info["cycle_junctions"] = junctions
+
+    # Descriptors, measured where the named vessels allow it; otherwise None and the reason.
+    why_not = {}
+    if (reason := vasculature.why_no_elevation_ratio()) is None:
+        vasculature.arch_type = vasculature.measured_arch_type()
+    else:
+        why_not["arch_type"] = reason
+    if (reason := vasculature.why_no_branching()) is None:
+        vasculature.branching = vasculature.measured_branching()
+    else:
+        why_not["branching"] = reason
+    info["descriptors"] = {"arch_type": "measured", "branching": "measured", "why_not": why_not}
+    return vasculature
+
+
+def _unit_hint(curve: Curve, cleaned: Mapping[str, Curve], tree: Iterable[str]) -> str:
+    """A hint when the curve would touch the tree were it in another unit (cm or m written as mm)."""
+    for unit, factor in (("cm", 10.0), ("m", 1000.0), ("um", 1e-3)):
+        for end in (0, -1):
+            point = curve.points_mm[end] * factor
+            for u in tree:
+                dist, radius = _nearest_on_polyline(point, cleaned[u].points_mm, cleaned[u].radii_mm)
+                if dist <= ATTACH_TOLERANCE_RADII * radius:
+                    return (
+                        f" (x{factor:g} it would touch {u!r}: the curve looks like {unit} while its file "
+                        f"declares mm; set coordinateUnits to {unit!r})"
+                    )
+    return ""

@@ -25,6 +25,17 @@ The path length is therefore measured on the same graph `Vasculature.route_point
 centerline polylines joined parent-point to child-first-point. `path_points` returns that path
 as a polyline whose length equals `path_length`.
 
+Extra vessels (names outside the canonical vocabulary, e.g. the basilar of an imported export)
+are vessels like any other here: they are snapped to, measured and routed through.
+
+Cycles. The route graph is the tree of parents, so a vessel reaches its parent at one junction
+only. Real trees have loops (two vertebrals joining into the basilar, the circle of Willis);
+the junction that closes one is left out of the graph at one place, tree inference
+(`loaders.vasculature_from_curves`), which warns naming it and records it in
+`metadata["cycle_junctions"]`. `cycle_junctions` finds them: a vessel end that touches another
+vessel whose tree path from it is much longer than the gap. The lumen there stays a wall (both
+vessels are tubes), so a device can cross the junction; only path lengths go around the tree.
+
 `Pathfinder` is the numpy reference for one patient (use `vasculature.scaled(w, h)` for a fixed
 augmentation). `PathfinderBatch` packs several patients into flat arrays and runs the Warp
 kernels, with a per-query (width, height) scale, for the batched environments.
@@ -46,6 +57,64 @@ _PROJECT_CHUNK = 512
 #: Sampling step and bisection depth for `owned_arc_intervals`.
 _OWNED_STEP_MM = 0.25
 _OWNED_BISECTIONS = 20
+
+#: A contact closes a cycle when the tree path between its two sides exceeds the gap by more than
+#: this many times the sum of the two radii (siblings at one bifurcation are within ~1 radius).
+CYCLE_SLACK_RADII = 3.0
+
+
+def cycle_junctions(vasculature: Vasculature) -> list[dict]:
+    """The vessel ends that close cycles: ends that touch other vessels but reach none of them
+    through the tree.
+
+    A vessel end (first or last centerline point) touches a vessel when it lies within
+    ATTACH_TOLERANCE_RADII x that vessel's local radius (the rule tree inference attaches by).
+    The tree joins the two when the path length between them is at most the gap plus
+    CYCLE_SLACK_RADII x (both radii): a child at its parent, siblings at one bifurcation. An end
+    whose contacts are all farther than that along the tree is a junction the tree leaves out
+    (the left vertebral ending where the right vertebral and the basilar meet). Each entry is
+    {"vessel", "end" ("first"/"last"), "touches" (names), "gap_mm" (smallest), "path_mm" (the
+    shortest way round the tree)}; the other vessels at that junction are not listed again,
+    since the tree links each of them to a neighbour there.
+    """
+    from envs.anatomy.vasculature import ATTACH_TOLERANCE_RADII
+
+    finder = Pathfinder.for_vasculature(vasculature)
+    found = []
+    for i, v in enumerate(finder.vessel_names):
+        for end, k in (("first", 0), ("last", -1)):
+            point, radius_v = finder._points[i][k], float(finder._radii[i][k])
+            arc_v = 0.0 if k == 0 else float(finder.length_mm[i])
+            far, linked = [], False
+            for j, u in enumerate(finder.vessel_names):
+                if j == i:
+                    continue
+                a, d = finder._points[j][:-1], np.diff(finder._points[j], axis=0)
+                t = np.clip(np.einsum("ij,ij->i", point - a, d) / np.einsum("ij,ij->i", d, d), 0.0, 1.0)
+                dist = np.linalg.norm(point - (a + t[:, None] * d), axis=1)
+                m = int(np.argmin(dist))
+                radius_u = float(finder._radii[j][m] + t[m] * (finder._radii[j][m + 1] - finder._radii[j][m]))
+                gap = float(dist[m])
+                if gap > ATTACH_TOLERANCE_RADII * radius_u + 1e-6:
+                    continue
+                arc_u = float(finder._arcs[j][m] + t[m] * (finder._arcs[j][m + 1] - finder._arcs[j][m]))
+                path = float(finder.path_length_between(i, arc_v, j, arc_u)[0])
+                if path <= gap + CYCLE_SLACK_RADII * (radius_v + radius_u):
+                    linked = True
+                    break
+                far.append((gap, path, u))
+            if far and not linked:
+                found.append(
+                    {
+                        "vessel": v,
+                        "end": end,
+                        "touches": [u for _, _, u in far],
+                        "gap_mm": round(min(g for g, _, _ in far), 4),
+                        "path_mm": round(min(p for _, p, _ in far), 3),
+                    }
+                )
+    return found
+
 
 def _as_points(values, what: str) -> np.ndarray:
     points = np.asarray(values, dtype=np.float64)
@@ -131,6 +200,8 @@ class Pathfinder:
         self._seg_dr = np.concatenate([np.diff(r) for r in self._radii])
         self._seg_arc0 = np.concatenate([a[:-1] for a in self._arcs])
         self._owned: dict[int, np.ndarray] = {}
+        #: Junctions left out of this tree because they close a cycle (see the module docstring).
+        self.cycle_junctions: list[dict] = list(vasculature.metadata.get("cycle_junctions", []))
 
     @classmethod
     def for_vasculature(cls, vasculature: Vasculature) -> Pathfinder:
@@ -522,7 +593,5 @@ class PathfinderBatch:
         vessel = wp.empty(count, dtype=wp.int32, device=device)
         arc = wp.empty(count, dtype=wp.float32, device=device)
         length = wp.empty(count, dtype=wp.float32, device=device)
-        self.graph.path_length_to_target(
-            points, patients, scales, target_vessel, target_arc, vessel, arc, length
-        )
+        self.graph.path_length_to_target(points, patients, scales, target_vessel, target_arc, vessel, arc, length)
         return length.numpy().astype(np.float64)

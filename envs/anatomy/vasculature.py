@@ -30,7 +30,10 @@ from envs.io_utils import atomic_write_text
 FORMAT_NAME = "thrombonav.vasculature"
 FORMAT_VERSION = 1
 
-#: Canonical vessel names and what they are. Loaders accept these names only.
+#: Canonical vessel names and what they are: the clinical vocabulary that tasks, descriptors and
+#: aliases use. A vasculature may hold further "extra" vessels (any other name, e.g. a basilar or
+#: an intracranial branch from an imported export): they are walls and part of the route graph,
+#: but no task starts or ends in them and no descriptor reads them.
 VESSEL_DESCRIPTIONS: dict[str, str] = {
     "right_common_femoral": "right common femoral artery (the access vessel, root of the graph)",
     "right_external_iliac": "right external iliac artery",
@@ -96,12 +99,45 @@ class Vessel:
         return point, float(np.interp(arc, s, self.radii_mm))
 
 
+def _squashed(name: str) -> str:
+    return "".join(c for c in name.lower() if c.isalnum())
+
+
+_SQUASHED_CANONICAL = {_squashed(n): n for n in VESSEL_NAMES}
+#: Longest extra-vessel name accepted (Slicer's default names are ~25 characters).
+EXTRA_NAME_MAX_CHARS = 120
+
+
+def is_extra_vessel(name: str) -> bool:
+    """True for a vessel outside the canonical vocabulary `VESSEL_NAMES`."""
+    return name not in VESSEL_DESCRIPTIONS
+
+
+def _check_vessel_name(name: object, source: str) -> None:
+    """Canonical names pass; an extra name must be printable text that is not a misspelt canonical name."""
+    if not isinstance(name, str) or not name.strip() or name != name.strip():
+        raise VasculatureError(
+            f"{source}: vessel name {name!r} is invalid; names are non-empty strings without "
+            f"leading or trailing spaces (canonical: {', '.join(VESSEL_NAMES)}; any other is an extra vessel)"
+        )
+    if name in VESSEL_DESCRIPTIONS:
+        return
+    if len(name) > EXTRA_NAME_MAX_CHARS or not name.isprintable():
+        raise VasculatureError(
+            f"{source}: extra vessel name {name[:40]!r} is invalid; it must be printable and at most "
+            f"{EXTRA_NAME_MAX_CHARS} characters"
+        )
+    canonical = _SQUASHED_CANONICAL.get(_squashed(name))
+    if canonical is not None:
+        raise VasculatureError(
+            f"{source}: vessel name {name!r} is a misspelling of the canonical {canonical!r}; "
+            "write the canonical name (loaders accept aliases and map them)"
+        )
+
+
 def _validate_vessel(vessel: Vessel, source: str) -> Vessel:
     where = f"{source}: vessel {vessel.name!r}"
-    if vessel.name not in VESSEL_DESCRIPTIONS:
-        raise VasculatureError(
-            f"{source}: unknown vessel name {vessel.name!r}; valid names are {', '.join(VESSEL_NAMES)}"
-        )
+    _check_vessel_name(vessel.name, source)
     points = np.asarray(vessel.points_mm, dtype=np.float64)
     radii = np.asarray(vessel.radii_mm, dtype=np.float64)
     if points.ndim != 2 or points.shape[1] != 3:
@@ -203,6 +239,11 @@ class Vasculature:
         return list(self.vessels)
 
     @property
+    def extra_vessels(self) -> list[str]:
+        """Vessels outside the canonical vocabulary, in order (walls and routes, never task ends)."""
+        return [n for n in self.vessels if is_extra_vessel(n)]
+
+    @property
     def root(self) -> str:
         return next(v.name for v in self.vessels.values() if v.parent is None)
 
@@ -245,22 +286,53 @@ class Vasculature:
         return np.concatenate(route)
 
     # ----------------------------------------------------------------- descriptors
+    def named_ancestor(self, name: str) -> str | None:
+        """The nearest canonical vessel above `name` (extra vessels in between are skipped)."""
+        parent = self.vessels[name].parent
+        while parent is not None and is_extra_vessel(parent):
+            parent = self.vessels[parent].parent
+        return parent
+
+    def why_no_tortuosity(self, side: str) -> str | None:
+        """Why `tortuosity(side)` cannot be measured here, or None when it can."""
+        if side not in ("right", "left"):
+            raise ValueError(f"side must be 'right' or 'left', got {side!r}")
+        cca, ica = f"{side}_common_carotid", f"{side}_internal_carotid"
+        missing = [n for n in (cca, ica) if n not in self.vessels]
+        if missing:
+            return f"needs {' and '.join(missing)}, which {'is' if len(missing) == 1 else 'are'} not named"
+        if cca not in self.ancestry(ica):
+            return f"{ica} does not branch off {cca} (its ancestry: {' <- '.join(self.ancestry(ica))})"
+        return None
+
     def tortuosity(self, side: str) -> float:
         """Carotid tortuosity by the distance metric (Bullitt et al. 2003).
 
         Measured along the CCA -> ICA route of `side` ("right" or "left"): from the CCA origin
         (its first centerline point) to the ICA's last centerline point, as the route's arc
-        length divided by the straight distance between those two end points.
+        length divided by the straight distance between those two end points. Extra vessels
+        between the two (an unnamed piece of the ICA) are part of the route.
         """
-        if side not in ("right", "left"):
-            raise ValueError(f"side must be 'right' or 'left', got {side!r}")
-        cca, ica = f"{side}_common_carotid", f"{side}_internal_carotid"
-        if not self.has(cca, ica):
-            raise VasculatureError(f"{self.source}: tortuosity({side!r}) needs {cca!r} and {ica!r}")
-        route = self.route_points(cca, ica)
+        reason = self.why_no_tortuosity(side)
+        if reason is not None:
+            raise VasculatureError(f"{self.source}: tortuosity({side!r}) {reason}")
+        route = self.route_points(f"{side}_common_carotid", f"{side}_internal_carotid")
         arc = float(np.linalg.norm(np.diff(route, axis=0), axis=1).sum())
         chord = float(np.linalg.norm(route[-1] - route[0]))
         return arc / chord
+
+    def why_no_elevation_ratio(self) -> str | None:
+        """Why `elevation_ratio()` cannot be measured here, or None when it can."""
+        needed = ("aortic_arch", "brachiocephalic_trunk", "left_common_carotid")
+        missing = [n for n in needed if n not in self.vessels]
+        if missing:
+            return f"needs {', '.join(missing)} named (the arch, the BCT origin and the LCCA diameter)"
+        if self.vessels["brachiocephalic_trunk"].parent != "aortic_arch":
+            return (
+                "the brachiocephalic_trunk does not arise from the aortic_arch "
+                f"(its parent is {self.vessels['brachiocephalic_trunk'].parent!r})"
+            )
+        return None
 
     def elevation_ratio(self) -> float:
         """Arch elevation: height of the BCT origin below the top of the arch, in LCCA diameters.
@@ -269,8 +341,12 @@ class Vasculature:
         centerline). The BCT origin is where the BCT centerline leaves the arch lumen (the sphere
         of the arch radius around the attach point), interpolated along the crossing segment so
         the ratio does not depend on the point spacing. The LCCA diameter is taken at its origin.
-        Type I < 1, type II 1-2, type III > 2 (Madhwal 2008).
+        Type I < 1, type II 1-2, type III > 2 (Madhwal 2008). Needs the arch, a BCT arising from
+        it and the LCCA (`why_no_elevation_ratio` says what is missing).
         """
+        reason = self.why_no_elevation_ratio()
+        if reason is not None:
+            raise VasculatureError(f"{self.source}: the elevation ratio {reason}")
         arch = self.vessels["aortic_arch"]
         bct = self.vessels["brachiocephalic_trunk"]
         lcca = self.vessels["left_common_carotid"]
@@ -292,6 +368,79 @@ class Vasculature:
     def measured_arch_type(self) -> str:
         ratio = self.elevation_ratio()
         return "I" if ratio < 1.0 else ("II" if ratio <= 2.0 else "III")
+
+    def why_no_branching(self) -> str | None:
+        """Why `measured_branching()` cannot be measured here, or None when it can."""
+        needed = ("aortic_arch", "brachiocephalic_trunk", "left_common_carotid")
+        missing = [n for n in needed if n not in self.vessels]
+        if missing:
+            return f"needs {', '.join(missing)} named (the LCCA origin on the arch or on the BCT)"
+        origin = self.named_ancestor("left_common_carotid")
+        if origin not in ("aortic_arch", "brachiocephalic_trunk"):
+            return (
+                "the left_common_carotid arises from neither the aortic_arch nor the brachiocephalic_trunk "
+                f"(nearest named vessel above it: {origin!r})"
+            )
+        return None
+
+    def measured_branching(self) -> str:
+        """The arch branching pattern read from the tree: "bovine" when the left common carotid
+        arises from the brachiocephalic trunk (the common origin of Layton et al., AJNR 2006),
+        "normal" when it arises from the arch itself. Extra vessels between count as the
+        vessel above them (a piece of the BCT left unnamed)."""
+        reason = self.why_no_branching()
+        if reason is not None:
+            raise VasculatureError(f"{self.source}: the branching pattern {reason}")
+        return "bovine" if self.named_ancestor("left_common_carotid") == "brachiocephalic_trunk" else "normal"
+
+    def statistics(self) -> dict:
+        """The clinical descriptors as measured, each with the reason when it cannot be.
+
+        Keys: arch_type and elevation_ratio (measured), declared_arch_type, branching (measured),
+        declared_branching, right_tortuosity, left_tortuosity, why_not ({descriptor: reason}
+        for every descriptor that is None), vessels (name, parent, extra, length_mm,
+        radius_min_mm, radius_max_mm per vessel), extra_vessels, cycle_junctions (from
+        metadata, recorded by the loader) and total_centerline_length_mm.
+        """
+        why_not: dict[str, str] = {}
+        reason = self.why_no_elevation_ratio()
+        ratio = None if reason else self.elevation_ratio()
+        if reason:
+            why_not["arch_type"] = why_not["elevation_ratio"] = reason
+        branching_reason = self.why_no_branching()
+        if branching_reason:
+            why_not["branching"] = branching_reason
+        tortuosity = {}
+        for side in ("right", "left"):
+            side_reason = self.why_no_tortuosity(side)
+            tortuosity[side] = None if side_reason else self.tortuosity(side)
+            if side_reason:
+                why_not[f"{side}_tortuosity"] = side_reason
+        arch = None if ratio is None else ("I" if ratio < 1.0 else ("II" if ratio <= 2.0 else "III"))
+        return {
+            "arch_type": arch,
+            "elevation_ratio": ratio,
+            "declared_arch_type": self.arch_type,
+            "branching": None if branching_reason else self.measured_branching(),
+            "declared_branching": self.branching,
+            "right_tortuosity": tortuosity["right"],
+            "left_tortuosity": tortuosity["left"],
+            "why_not": why_not,
+            "vessels": [
+                {
+                    "name": v.name,
+                    "parent": v.parent,
+                    "extra": is_extra_vessel(v.name),
+                    "length_mm": v.length_mm,
+                    "radius_min_mm": float(v.radii_mm.min()),
+                    "radius_max_mm": float(v.radii_mm.max()),
+                }
+                for v in self.vessels.values()
+            ],
+            "extra_vessels": self.extra_vessels,
+            "cycle_junctions": list(self.metadata.get("cycle_junctions", [])),
+            "total_centerline_length_mm": self.total_centerline_length_mm(),
+        }
 
     def total_centerline_length_mm(self) -> float:
         return float(sum(v.length_mm for v in self.vessels.values()))

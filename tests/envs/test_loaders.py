@@ -66,9 +66,7 @@ def tree_markups(tree, **kwargs):
     return [curve_markup(n, v.points_mm, v.radii_mm, **kwargs) for n, v in tree.vessels.items()]
 
 
-def assert_same_tree(
-    loaded: Vasculature, expected: Vasculature, atol_mm: float = 1e-9, radii: dict | None = None
-):
+def assert_same_tree(loaded: Vasculature, expected: Vasculature, atol_mm: float = 1e-9, radii: dict | None = None):
     """Same vessels, points, radii (or the given `radii` per vessel) and parents."""
     assert set(loaded.vessels) == set(expected.vessels), f"vessels {sorted(loaded.vessels)}"
     for name, vessel in expected.vessels.items():
@@ -94,9 +92,7 @@ def test_markups_round_trip_in_both_frames(tmp_path, tree, system):
 
 def test_ras_means_x_right_and_y_anterior(tmp_path):
     """A point 10 mm to the patient's right and 5 mm anterior is RAS (10, 5, 0) = our (-10, -5, 0)."""
-    femoral = curve_markup(
-        "right_common_femoral", [[10.0, 5.0, 0.0], [10.0, 5.0, 20.0]], [3.0, 3.0], system="LPS"
-    )
+    femoral = curve_markup("right_common_femoral", [[10.0, 5.0, 0.0], [10.0, 5.0, 20.0]], [3.0, 3.0], system="LPS")
     femoral["coordinateSystem"] = "RAS"  # positions written as given, read as RAS
     loaded = load_vasculature(write_markups(tmp_path / "one.mrk.json", [femoral]))
     first = loaded.vessels["right_common_femoral"].points_mm[0]
@@ -127,17 +123,13 @@ def test_ambiguous_parents_give_an_equivalent_tree(tmp_path):
     for name in original.vessel_names:
         expected = a.distance_from_access_mm(name, [0.0, 1e9])
         measured = b.distance_from_access_mm(name, [0.0, 1e9])
-        assert np.allclose(measured, expected, atol=1e-9), (
-            f"{name}: {measured} mm from access, expected {expected}"
-        )
+        assert np.allclose(measured, expected, atol=1e-9), f"{name}: {measured} mm from access, expected {expected}"
 
 
 def test_units_label_and_radius_fallbacks(tmp_path, tree):
     markups = tree_markups(tree, units="cm", key="label")
     rcca = markups[list(tree.vessels).index("right_common_carotid")]
-    rcca["measurements"][1]["controlPointValues"] = [
-        [v] for v in rcca["measurements"][1]["controlPointValues"]
-    ]
+    rcca["measurements"][1]["controlPointValues"] = [[v] for v in rcca["measurements"][1]["controlPointValues"]]
     lcca = markups[list(tree.vessels).index("left_common_carotid")]
     values = lcca["measurements"].pop(1)["controlPointValues"]
     for cp, radius in zip(lcca["controlPoints"], values, strict=True):
@@ -228,10 +220,6 @@ def _shift(markups, by, name, offset):
 
 
 BAD_MARKUPS = {
-    "unknown name": (
-        lambda m, by: by["left_subclavian"].update(name="left subclavian vein"),
-        r"markups\[\d+\].*unknown vessel name 'left subclavian vein'; valid names are right_common_femoral",
-    ),
     "missing radius": (
         lambda m, by: by["right_common_carotid"]["measurements"].pop(1),
         r"'right_common_carotid'.*no per-point radius.*'Radius'",
@@ -345,9 +333,7 @@ def test_thrombonav_json_round_trip(tmp_path, tree):
 
 
 # --------------------------------------------------------------------------- VTK centerline models
-def write_vtp(
-    path, curves, *, space="LPS", names=True, radius_name="Radius", share_points=True, polys=False, split=()
-):
+def write_vtp(path, curves, *, space="LPS", names=True, radius_name="Radius", share_points=True, polys=False, split=()):
     """Write curves [(label, points_lps, radii)] as a polyline polydata like Slicer's centerline model.
 
     `share_points`: a point that repeats an earlier one exactly reuses its id (VMTK-style shared
@@ -455,12 +441,13 @@ def test_bad_vtp_files(tmp_path, tree):
         match=r"duplicated vessel 'right_common_femoral': in .*line cell 0 .* line cell 21 \('RCFA'",
     ):
         load_vasculature(path)
-    bad_name = [("right_common_femoral", curves[0][1], curves[0][2]), ("aorta", curves[1][1], curves[1][2])]
-    path, _ = write_vtp(tmp_path / "bad_name.vtp", bad_name)
+    extra = [("right_common_femoral", curves[0][1], curves[0][2]), ("aorta", curves[1][1], curves[1][2])]
+    path, _ = write_vtp(tmp_path / "extra_name.vtp", extra)
+    assert load_vasculature(path).extra_vessels == ["aorta"]  # outside the vocabulary: an extra vessel
     with pytest.raises(
-        VasculatureError, match=r"bad_name.vtp: line cell 1 \('aorta'.*unknown vessel name 'aorta'"
+        VasculatureError, match=r"extra_name.vtp: label map: entry 'aorta'.*unknown vessel name 'aortta'"
     ):
-        load_vasculature(path)
+        load_vasculature(path, names={"aorta": "aortta"})
     tagged, _ = write_vtp(tmp_path / "tagged.vtp", curves, space="RAS")
     with pytest.raises(VasculatureError, match="declares RAS but coordinate_system='LPS'"):
         load_vasculature(tagged, coordinate_system="LPS")
@@ -481,9 +468,7 @@ def test_split_cells_must_join_end_to_start(tmp_path, tree):
     index = [n for n, _, _ in curves].index("aortic_arch")
     curves.insert(index + 1, ("aortic_arch", arch.points_mm[10:20] + 30.0, arch.radii_mm[10:20]))
     path, _ = write_vtp(tmp_path / "gap.vtp", curves)
-    with pytest.raises(
-        VasculatureError, match=r"line cell \d+ \('aortic_arch'.*does not start where it ends"
-    ):
+    with pytest.raises(VasculatureError, match=r"line cell \d+ \('aortic_arch'.*does not start where it ends"):
         load_vasculature(path)
 
 
