@@ -22,17 +22,20 @@ from envs.anatomy.patients import list_patients, load_patient
 
 
 def describe(patient_id: str) -> dict:
+    """The row of one patient, from `Vasculature.statistics()` (shared with import_patient.py)."""
     vasculature = load_patient(patient_id)
+    stats = vasculature.statistics()
     return {
         "patient_id": patient_id,
-        "arch_type": vasculature.arch_type,
-        "elevation_ratio": round(vasculature.elevation_ratio(), 3),
-        "measured_arch_type": vasculature.measured_arch_type(),
-        "branching": vasculature.branching,
-        "right_tortuosity": round(vasculature.tortuosity("right"), 4),
-        "left_tortuosity": round(vasculature.tortuosity("left"), 4),
+        "arch_type": stats["declared_arch_type"],
+        "elevation_ratio": round(stats["elevation_ratio"], 3),
+        "measured_arch_type": stats["arch_type"],
+        "branching": stats["declared_branching"],
+        "measured_branching": stats["branching"],
+        "right_tortuosity": round(stats["right_tortuosity"], 4),
+        "left_tortuosity": round(stats["left_tortuosity"], 4),
         "vessel_count": len(vasculature.vessels),
-        "total_centerline_length_mm": round(vasculature.total_centerline_length_mm(), 1),
+        "total_centerline_length_mm": round(stats["total_centerline_length_mm"], 1),
     }
 
 

@@ -19,10 +19,16 @@ radii, join the arch/cerebral and the abdominal/thoracic trees (Robertshaw et al
 Our patient frame is LPS in mm (+x patient-left, -y anterior, +z cranial), so LPS positions are
 taken as they are and RAS positions have x and y negated.
 
-Vessel names must map to the canonical `VESSEL_NAMES`, directly or through `VESSEL_ALIASES`.
-Markups and centerline models carry no parents, so `vasculature_from_curves` infers the tree
-and each vessel's direction (see its docstring). Every error is a `VasculatureError` naming the
-file and the element (markup index, cell index or vessel) and what would be valid.
+Labelling. A curve's own name gives its vessel when it is a canonical `VESSEL_NAMES` entry or
+one of `VESSEL_ALIASES` (also after a Slicer-style "Centerline curve - " prefix, see
+`own_vessel_name`). A label map (`names=`, see `load_label_map`) names the others, by curve or
+file name, and merges curves mapped to one vessel. Every other curve is kept as an extra vessel
+named after the curve: exports hold more than our vocabulary (the basilar, intracranial
+branches) and each of them is lumen a device can enter. Markups and centerline models carry no
+parents, so `vasculature_from_curves` infers the tree and each vessel's direction (see its
+docstring), names any junction that closes a cycle, and measures arch type and branching.
+Every error is a `VasculatureError` naming the file and the element (markup index, cell index
+or vessel) and what would be valid.
 """
 
 from __future__ import annotations
@@ -418,30 +424,32 @@ def _merge_pieces(vessel: str, pieces: Sequence[Curve], map_source: str) -> Curv
     return Curve(vessel, points, radii, where, " + ".join(p.label for p in used), used[0].file)
 
 
-#: Plausible lumen radii (mm) of the largest vessel in an export: an adult aorta is 10-18 mm in
-#: radius, a common carotid 3-4 mm, an internal carotid about 2.3 mm (Krejza et al., Stroke
-#: 2006). An export whose largest radius is below the low bound is almost surely in cm (or m)
-#: while declaring mm; above the high bound, in micrometres.
-PLAUSIBLE_MAX_RADIUS_MM = (1.0, 60.0)
+#: Plausible lumen radii (mm). An adult aorta is 10-18 mm in radius, a common carotid 3-4 mm, an
+#: internal carotid about 2.3 mm (Krejza et al., Stroke 2006); CTA voxels are about 0.5 mm, so
+#: half of an export's centerline having a radius below one voxel means the numbers are not mm.
+MIN_MEDIAN_RADIUS_MM = 0.5
+#: No artery is wider than this in radius (a giant aneurysm aside): larger means um written as mm.
+MAX_RADIUS_MM = 60.0
 
 
 def check_plausible_units(curves: Sequence[Curve], source: str) -> None:
-    """Reject an export whose lumen sizes are off by a unit factor, naming the largest curve."""
-    if not curves:
+    """Reject an export whose lumen sizes are off by a unit factor (cm, m or um declared as mm)."""
+    radii = [c.radii_mm for c in curves if len(c.radii_mm)]
+    if not radii:
         return
     biggest = max(curves, key=lambda c: float(np.max(c.radii_mm)) if len(c.radii_mm) else 0.0)
-    largest = float(np.max(biggest.radii_mm)) if len(biggest.radii_mm) else 0.0
-    low, high = PLAUSIBLE_MAX_RADIUS_MM
-    if largest < low:
+    largest, median = float(np.max(biggest.radii_mm)), float(np.median(np.concatenate(radii)))
+    if median < MIN_MEDIAN_RADIUS_MM:
         raise VasculatureError(
-            f"{source}: the largest lumen radius is {largest:.3g} mm ({biggest.where}); arteries large "
-            f"enough to navigate are {low:g}-{high:g} mm, so the curves look like cm or m declared as mm: "
-            "set coordinateUnits (markups) or units (vtp) to what the file holds"
+            f"{source}: the median lumen radius is {median:.3g} mm (largest {largest:.3g} mm, "
+            f"{biggest.where}); below {MIN_MEDIAN_RADIUS_MM:g} mm, about one CTA voxel, the curves "
+            "look like cm or m declared as mm: set coordinateUnits (markups) or units (vtp) to what "
+            "the file holds"
         )
-    if largest > high:
+    if largest > MAX_RADIUS_MM:
         raise VasculatureError(
             f"{source}: the largest lumen radius is {largest:.3g} mm ({biggest.where}); arteries are at "
-            f"most {high:g} mm, so the curves look like um declared as mm: set coordinateUnits or units"
+            f"most {MAX_RADIUS_MM:g} mm, so the curves look like um declared as mm: set coordinateUnits or units"
         )
 
 
@@ -735,7 +743,7 @@ def _clean_curve(curve: Curve) -> Curve:
         points, radii = points[keep], radii[keep]
     if len(points) < 2:
         raise VasculatureError(f"{curve.where}: needs at least 2 distinct centerline points, got {len(points)}")
-    return Curve(curve.name, points, radii, curve.where)
+    return Curve(curve.name, points, radii, curve.where, curve.label, curve.file)
 
 
 def _nearest_on_polyline(point: np.ndarray, points: np.ndarray, radii: np.ndarray) -> tuple[float, float]:
@@ -768,7 +776,16 @@ def vasculature_from_curves(
     that starts where its parent ends and a sibling begins (ICA and ECA at the carotid
     bifurcation) hangs from the parent, not the sibling. Only vessels already in the tree can be
     parents, so a vessel never hangs from its own descendants. Vessels that never touch the tree
-    are reported as disconnected.
+    are reported as disconnected (with a hint when the curve would touch in cm or m).
+
+    Extra vessels (names outside `VESSEL_NAMES`) take part like any other and follow the
+    canonical vessels in the result. Each vessel has one parent, so a junction that closes a cycle
+    (a vertebral ending where the other vertebral and the basilar meet) is not an edge: this is
+    the one place it is left out of the route graph; `pathfinder.cycle_junctions` finds it, a
+    `UserWarning` names it and `metadata["cycle_junctions"]` records it. The lumen there stays
+    wall. `arch_type` and `branching` are measured (`Vasculature.measured_arch_type`,
+    `measured_branching`) where the named vessels allow it, else None with the reason in
+    `metadata["descriptors"]["why_not"]`; `metadata["curves"]` maps each vessel to its curve(s).
     """
     cleaned: dict[str, Curve] = {}
     for curve in curves:
@@ -813,7 +830,7 @@ def vasculature_from_curves(
 
     def reverse(v: str) -> None:
         c = cleaned[v]
-        cleaned[v] = Curve(v, c.points_mm[::-1].copy(), c.radii_mm[::-1].copy(), c.where)
+        cleaned[v] = Curve(v, c.points_mm[::-1].copy(), c.radii_mm[::-1].copy(), c.where, c.label, c.file)
         for u in names:
             if u != v:
                 nearest[(v, 0, u)], nearest[(v, 1, u)] = nearest[(v, 1, u)], nearest[(v, 0, u)]
