@@ -288,3 +288,15 @@ def test_every_shipped_patient_has_its_declared_descriptors_measured():
         stats = load_patient(patient_id).statistics()
         assert stats["arch_type"] == stats["declared_arch_type"], patient_id
         assert stats["branching"] == stats["declared_branching"], patient_id
+
+
+def test_extra_vessels_and_the_loop_are_walls(imported):
+    """The wall primitives hold every vessel, so the basilar, the PCAs and the cycle junction are lumen."""
+    from envs.anatomy.sdf import lumen_primitives, vessel_distance_np
+
+    primitives = lumen_primitives(imported)
+    assert set(imported.extra_vessels) <= set(primitives.vessel_names)
+    (junction,) = imported.metadata["cycle_junctions"]
+    end = imported.vessels[junction["vessel"]].points_mm[-1]
+    for name in junction["touches"]:
+        assert float(vessel_distance_np(imported.vessels[name], end[None])[0]) < 0.0, name
