@@ -40,9 +40,9 @@ from algos.study.curves import write_learning_curves
 from algos.study.records import read_records, write_records
 from algos.study.report import run_evaluation, write_report
 from algos.training import compose_config, train
-from envs.anatomy.patients import list_patients
+from envs.anatomy.patients import list_patients, patient_path
 from envs.io_utils import atomic_write_text
-from envs.tasks import TASK_NAMES
+from envs.tasks import TASK_NAMES, resolve_tasks, task_spec
 from kernels.checks import is_int, is_number, require_valid
 
 #: Keys the pipeline sets per stage; giving them on the command line is an error.
@@ -180,19 +180,26 @@ class PipelineSettings:
     evaluate: EvaluateStage = field(default_factory=EvaluateStage)
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "tasks", tuple(self.tasks))
-        object.__setattr__(self, "held_out_patients", tuple(self.held_out_patients))
-        patients = list_patients()
-        rules = {
-            "tasks": (
-                len(self.tasks) >= 1 and len(set(self.tasks)) == len(self.tasks) and set(self.tasks) <= set(TASK_NAMES),
-                f"a list of different tasks of {list(TASK_NAMES)}",
-            ),
-            "held_out_patients": (set(self.held_out_patients) <= set(patients), f"a list of patients of {patients}"),
-        }
-        for name, (ok, valid) in rules.items():
-            if not ok:
-                raise ValueError(f"pipeline.{name} = {list(getattr(self, name))!r} is invalid; must be {valid}")
+        try:
+            tasks = tuple(task_spec(t) for t in resolve_tasks(self.tasks))
+        except ValueError as err:
+            raise ValueError(f"pipeline.tasks = {self.tasks!r} is invalid: {err}") from err
+        object.__setattr__(self, "tasks", tasks)
+        try:
+            held_out = tuple(str(patient_path(p) or p) for p in self.held_out_patients)
+        except ValueError as err:
+            given = list(self.held_out_patients)
+            raise ValueError(f"pipeline.held_out_patients = {given!r} is invalid: {err}") from err
+        object.__setattr__(self, "held_out_patients", held_out)
+
+    @property
+    def task_names(self) -> list[str]:
+        return [t["name"] if isinstance(t, dict) else t for t in self.tasks]
+
+    def task_override(self, name: str | None = None) -> str:
+        """The `task=` override of one task (by name), or of them all."""
+        chosen = self.tasks if name is None else [self.tasks[self.task_names.index(name)]]
+        return f"task={_hydra_literal(list(chosen) if name is None else chosen[0])}"
 
     @classmethod
     def from_dict(cls, values: dict[str, Any] | None) -> PipelineSettings:
@@ -206,6 +213,17 @@ class PipelineSettings:
         return cls(**values)
 
 
+def _hydra_literal(value) -> str:
+    """`value` (str, number, list, dict) in Hydra's override grammar, strings quoted."""
+    if isinstance(value, dict):
+        return "{" + ",".join(f"{k}:{_hydra_literal(v)}" for k, v in value.items()) + "}"
+    if isinstance(value, list | tuple):
+        return "[" + ",".join(_hydra_literal(v) for v in value) + "]"
+    if isinstance(value, str):
+        return "'" + value.replace("\\", "\\\\").replace("'", "\\'") + "'"
+    return repr(value)
+
+
 def _no_unknown(where: str, values: dict, known: set[str]) -> None:
     unknown = sorted(set(values) - known)
     if unknown:
@@ -215,6 +233,7 @@ def _no_unknown(where: str, values: dict, known: set[str]) -> None:
 def training_patients(env_patients: Any, held_out: tuple[str, ...]) -> tuple[str, ...]:
     """The patients the training stages use: the env config's (all, or a list) minus the held-out ones."""
     chosen = tuple(list_patients()) if env_patients in (None, "all") else tuple(env_patients)
+    chosen = tuple(str(patient_path(p) or p) for p in chosen)
     kept = tuple(p for p in chosen if p not in held_out)
     if not kept:
         raise ValueError(f"held-out patients {list(held_out)} leave no training patient of {list(chosen)}")
@@ -319,11 +338,11 @@ class Pipeline:
     def single_task(self) -> dict[str, dict]:
         stage = self.settings.single_task
         markers = {}
-        for task in self.settings.tasks:
+        for task in self.settings.task_names:
             markers[task] = self._train_stage(
                 f"single_task/{task}",
                 self.run_dir / "single_task" / task,
-                [f"algo={stage.algo}", f"task={task}", *stage.overrides],
+                [f"algo={stage.algo}", self.settings.task_override(task), *stage.overrides],
                 stage.total_steps,
                 stage.time_limit_s,
             )
@@ -385,7 +404,7 @@ class Pipeline:
             markers[algo] = self._train_stage(
                 f"multi_task/{algo}",
                 self.run_dir / "multi_task" / algo,
-                [f"algo={algo}", "task=all", *stage.overrides.get(algo, ())],
+                [f"algo={algo}", self.settings.task_override(), *stage.overrides.get(algo, ())],
                 stage.total_steps,
                 stage.time_limit_s,
                 {"seed_from": seeded, "store_recurrent_state": stage.store_recurrent_state},

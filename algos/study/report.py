@@ -57,7 +57,8 @@ def _compared(agents: list[str], compare: Sequence[str] | None) -> tuple[str, st
 
 def _notes(meta: dict[str, Any], compared: tuple[str, str] | None, episodes: int) -> list[str]:
     env = meta.get("env_config", {})
-    patients, tasks = list(env.get("patients", [])), list(env.get("tasks", []))
+    patients = [Path(p).stem if Path(p).suffix.lower() == ".json" else str(p) for p in env.get("patients", [])]
+    tasks = [t["name"] if isinstance(t, dict) else str(t) for t in env.get("tasks", [])]
     held_out = list(meta.get("held_out") or [])
     if env.get("episode_schedule") == "balanced":
         drawn = (
