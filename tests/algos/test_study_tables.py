@@ -130,5 +130,5 @@ def test_evaluation_env_config_fixes_the_episodes_and_guards_held_out_patients()
         evaluation_env_config([fake_source("a", training)], patients=["P01"], held_out=["P09"])
     with pytest.raises(ValueError, match="fixed by the evaluation"):
         evaluation_env_config([fake_source("a", training)], options={"augment": True})
-    with pytest.raises(ValueError, match="tasks = \\['A9'\\] is invalid"):
+    with pytest.raises(ValueError, match="unknown task 'A9'; valid tasks are A1, A2L"):
         evaluation_env_config([fake_source("a", training)], tasks=["A9"])
