@@ -109,8 +109,10 @@ class SdfField:
     list_pair_start: wp.array(dtype=wp.int32)
     pair_slots: wp.array(dtype=wp.int32)
     pair_blend_mm: wp.array(dtype=wp.float32)
+    patient_mesh: wp.array(dtype=wp.uint64)
     cell_mm: wp.float32
     band_mm: wp.float32
+    mesh_max_dist_mm: wp.float32
     log_aspect_min: wp.float32
     aspect_bins_per_log: wp.float32
     num_aspect_bins: wp.int32
@@ -320,6 +322,34 @@ def _fillet_rim_point(
 
 
 @wp.func
+def mesh_sdf_eval(field: SdfField, mesh: wp.uint64, scale_w: float, scale_h: float, p: wp.vec3) -> wp.vec4:
+    """`sdf_eval` for a patient whose wall is a triangle mesh (unscaled mm, outward wound).
+
+    The nearest point comes from the mesh's BVH (`wp.mesh_query_point_sign_winding_number`); the
+    sign from the generalised winding number (Jacobson et al. 2013, "Robust inside-outside
+    segmentation using generalized winding numbers", ACM TOG 32(4)), which stays right near
+    small defects. Scaling: with q = S^-1 p, d0 and g the unscaled distance and unit gradient at
+    q, the scaled distance is d0 / |S^-1 g| and the normal normalize(S^-1 g), exact when the
+    wall is a plane near q and first order in d0 times the wall curvature otherwise.
+    """
+    inv = wp.vec3(1.0 / scale_w, 1.0 / scale_w, 1.0 / scale_h)
+    q = wp.cw_mul(p, inv)
+    hit = wp.mesh_query_point_sign_winding_number(mesh, q, field.mesh_max_dist_mm, 2.0, 0.5)
+    if not hit.result:
+        return wp.vec4(0.0, 0.0, 0.0, field.band_mm)
+    foot = wp.mesh_eval_position(mesh, hit.face, hit.u, hit.v)
+    delta = q - foot
+    length = wp.length(delta)
+    gradient = wp.mesh_eval_face_normal(mesh, hit.face)
+    if length > 1.0e-6:
+        gradient = delta * (hit.sign / length)
+    scaled_gradient = wp.cw_mul(gradient, inv)
+    stretch = wp.length(scaled_gradient)
+    normal = scaled_gradient / stretch
+    return wp.vec4(normal[0], normal[1], normal[2], wp.min(hit.sign * length / stretch, field.band_mm))
+
+
+@wp.func
 def sdf_eval(field: SdfField, patient: int, scale_w: float, scale_h: float, p: wp.vec3) -> wp.vec4:
     """Signed distance (w) in mm and outward unit normal (xyz) at p, for one patient and scale.
 
@@ -327,8 +357,12 @@ def sdf_eval(field: SdfField, patient: int, scale_w: float, scale_h: float, p: w
     The scales must lie in the ranges the field was built for; kernels assume that
     (`SignedDistanceField.check_scales` validates them at the boundary). The distance is negative
     inside the lumen and clamped to +band_mm beyond the band. The normal is (0, 0, 0) only where
-    no segment lies within the band.
+    no segment lies within the band. Patients with a wall mesh (`patient_mesh` non-zero) are
+    served by `mesh_sdf_eval`.
     """
+    mesh = field.patient_mesh[patient]
+    if mesh != wp.uint64(0):
+        return mesh_sdf_eval(field, mesh, scale_w, scale_h, p)
     scale = wp.vec3(scale_w, scale_w, scale_h)
     q = wp.vec3(p[0] / scale_w, p[1] / scale_w, p[2] / scale_h)
     list_index = _candidate_list(field, patient, scale_h / scale_w, q)
@@ -508,6 +542,11 @@ class SdfFieldData:
     `list_items[list_start[l]:list_start[l + 1]]`, each `segment << SLOT_BITS | slot`. Pairs are
     `list_pair_start[l]:list_pair_start[l + 1]` into `pair_slots` (`slot_a | slot_b << SLOT_BITS`)
     and `pair_blend_mm` (blend width, unscaled mm).
+    Mesh patients: `patient_mesh_vertices[i]` (V, 3) float mm and `patient_mesh_faces[i]` (F, 3)
+    int, a closed, outward-wound lumen surface (`envs.anatomy.mesh_walls`), or None for an
+    analytic patient; an empty tuple means every patient is analytic. A mesh patient owns no
+    segments and a 1 x 1 x 1 block table of -1. `mesh_max_dist_mm` bounds the BVH search: it
+    must exceed the deepest point of any lumen (its largest inscribed radius) plus the band.
     """
 
     segment_start: np.ndarray
@@ -527,6 +566,15 @@ class SdfFieldData:
     height_range: tuple[float, float]
     num_aspect_bins: int
     patient_names: tuple[str, ...]
+    patient_mesh_vertices: tuple = ()
+    patient_mesh_faces: tuple = ()
+    mesh_max_dist_mm: float = 1.0e4
+
+    def mesh_of(self, patient: int) -> tuple[np.ndarray, np.ndarray] | None:
+        """(vertices, faces) of a mesh patient, None for an analytic one."""
+        if not self.patient_mesh_vertices or self.patient_mesh_vertices[patient] is None:
+            return None
+        return self.patient_mesh_vertices[patient], self.patient_mesh_faces[patient]
 
     @property
     def aspect_range(self) -> tuple[float, float]:
@@ -543,8 +591,32 @@ class SdfFieldData:
         num_patients = len(self.patient_names)
         _expect_shape("segment_start", self.segment_start, (num_segments, 4))
         _expect_shape("segment_end", self.segment_end, (num_segments, 4))
-        if num_segments == 0 or num_patients == 0:
-            raise ValueError(f"SDF field needs segments and patients; got {num_segments} and {num_patients}")
+        if num_patients == 0:
+            raise ValueError("SDF field needs at least one patient")
+        if self.patient_mesh_vertices or self.patient_mesh_faces:
+            for name in ("patient_mesh_vertices", "patient_mesh_faces"):
+                if len(getattr(self, name)) != num_patients:
+                    raise ValueError(f"{name} has {len(getattr(self, name))} entries for {num_patients} patients")
+            for i, (vertices, faces) in enumerate(
+                zip(self.patient_mesh_vertices, self.patient_mesh_faces, strict=True)
+            ):
+                if (vertices is None) != (faces is None):
+                    raise ValueError(f"patient {i}: mesh vertices and faces must both be set or both None")
+                if vertices is None:
+                    continue
+                if vertices.ndim != 2 or vertices.shape[1] != 3 or len(vertices) < 4:
+                    raise ValueError(f"patient {i}: mesh vertices have shape {vertices.shape}, expected (V >= 4, 3)")
+                if not np.all(np.isfinite(vertices)):
+                    raise ValueError(f"patient {i}: mesh vertices must be finite")
+                if faces.ndim != 2 or faces.shape[1] != 3 or len(faces) < 4:
+                    raise ValueError(f"patient {i}: mesh faces have shape {faces.shape}, expected (F >= 4, 3)")
+                if faces.min() < 0 or faces.max() >= len(vertices):
+                    raise ValueError(f"patient {i}: mesh faces index vertices outside [0, {len(vertices)})")
+        num_analytic = sum(self.mesh_of(i) is None for i in range(num_patients))
+        if num_analytic and num_segments == 0:
+            raise ValueError(f"SDF field has {num_analytic} analytic patients but no segments")
+        if not (self.mesh_max_dist_mm > self.band_mm and math.isfinite(self.mesh_max_dist_mm)):
+            raise ValueError(f"mesh_max_dist_mm {self.mesh_max_dist_mm!r} must be finite and > band_mm")
         if num_segments > MAX_SEGMENTS:
             raise ValueError(f"{num_segments} segments exceed the {MAX_SEGMENTS} a list item can index")
         for name in ("segment_start", "segment_end"):
@@ -556,9 +628,7 @@ class SdfFieldData:
         _expect_shape("patient_block_table_start", self.patient_block_table_start, (num_patients,))
         if np.any(self.patient_grid_blocks < 1):
             raise ValueError(f"patient_grid_blocks must be >= 1, got {self.patient_grid_blocks.tolist()}")
-        table_end = self.patient_block_table_start + np.prod(
-            self.patient_grid_blocks.astype(np.int64), axis=1
-        )
+        table_end = self.patient_block_table_start + np.prod(self.patient_grid_blocks.astype(np.int64), axis=1)
         if np.any(self.patient_block_table_start < 0) or np.any(table_end > len(self.block_table)):
             raise ValueError(f"patient block tables run outside block_table (length {len(self.block_table)})")
         num_lists = self.num_lists
@@ -619,16 +689,30 @@ class SignedDistanceField:
             field.block_table = wp.array(data.block_table.astype(np.int32), dtype=wp.int32)
             field.patient_grid_origin = wp.array(data.patient_grid_origin.astype(np.float32), dtype=wp.vec3)
             field.patient_grid_blocks = wp.array(data.patient_grid_blocks.astype(np.int32), dtype=wp.vec3i)
-            field.patient_block_table_start = wp.array(
-                data.patient_block_table_start.astype(np.int32), dtype=wp.int32
-            )
+            field.patient_block_table_start = wp.array(data.patient_block_table_start.astype(np.int32), dtype=wp.int32)
             field.list_start = wp.array(data.list_start.astype(np.int32), dtype=wp.int32)
             field.list_items = wp.array(data.list_items.astype(np.int32), dtype=wp.int32)
             field.list_pair_start = wp.array(data.list_pair_start.astype(np.int32), dtype=wp.int32)
             field.pair_slots = wp.array(data.pair_slots.astype(np.int32), dtype=wp.int32)
             field.pair_blend_mm = wp.array(data.pair_blend_mm.astype(np.float32), dtype=wp.float32)
+            # The BVHs must outlive the field: `field.patient_mesh` holds only their ids.
+            self._meshes: list[wp.Mesh | None] = []
+            for i in range(self.num_patients):
+                mesh = data.mesh_of(i)
+                self._meshes.append(
+                    None
+                    if mesh is None
+                    else wp.Mesh(
+                        points=wp.array(mesh[0].astype(np.float32), dtype=wp.vec3),
+                        indices=wp.array(mesh[1].astype(np.int32).reshape(-1), dtype=wp.int32),
+                    )
+                )
+            field.patient_mesh = wp.array(
+                np.array([0 if m is None else m.id for m in self._meshes], dtype=np.uint64), dtype=wp.uint64
+            )
         field.cell_mm = float(data.cell_mm)
         field.band_mm = float(data.band_mm)
+        field.mesh_max_dist_mm = float(data.mesh_max_dist_mm)
         field.log_aspect_min = math.log(low)
         field.aspect_bins_per_log = data.num_aspect_bins / math.log(high / low) if high > low else 0.0
         field.num_aspect_bins = data.num_aspect_bins
@@ -652,9 +736,7 @@ class SignedDistanceField:
         if arr.ndim == 1:
             arr = arr[None, :]
         if arr.ndim != 2 or arr.shape[1] != 2:
-            raise ValueError(
-                f"scales must have shape (2,) or (E, 2) as (width, height), got {np.shape(scales)}"
-            )
+            raise ValueError(f"scales must have shape (2,) or (E, 2) as (width, height), got {np.shape(scales)}")
         for column, name, (low, high) in (
             (0, "width", self.data.width_range),
             (1, "height", self.data.height_range),
@@ -673,9 +755,7 @@ class SignedDistanceField:
         """Validate patient indices (scalar or (E,)) against the field's patients; return int32 (E,)."""
         arr = np.atleast_1d(np.asarray(patient_index))
         if arr.ndim != 1 or not np.issubdtype(arr.dtype, np.integer):
-            raise ValueError(
-                f"patient_index must be an int or a 1-D int array, got {np.asarray(patient_index)!r}"
-            )
+            raise ValueError(f"patient_index must be an int or a 1-D int array, got {np.asarray(patient_index)!r}")
         bad = (arr < 0) | (arr >= self.num_patients)
         if np.any(bad):
             raise ValueError(
@@ -729,14 +809,10 @@ class SignedDistanceField:
 
     def _query_warp(self, points, patient_index, scales, validate: bool):
         if points.dtype != wp.vec3 or points.ndim != 2:
-            raise ValueError(
-                f"warp points_mm must be a 2-D vec3 array (E, N), got {points.dtype} ndim {points.ndim}"
-            )
+            raise ValueError(f"warp points_mm must be a 2-D vec3 array (E, N), got {points.dtype} ndim {points.ndim}")
         for name, arr, dtype in (("patient_index", patient_index, wp.int32), ("scales", scales, wp.vec2)):
             if not isinstance(arr, wp.array) or arr.dtype != dtype or arr.shape != (points.shape[0],):
-                raise ValueError(
-                    f"warp {name} must be a {dtype.__name__} array of shape ({points.shape[0]},)"
-                )
+                raise ValueError(f"warp {name} must be a {dtype.__name__} array of shape ({points.shape[0]},)")
             if arr.device != self.device or points.device != self.device:
                 raise ValueError(f"warp inputs must live on the field's device {self.device}")
         if validate:

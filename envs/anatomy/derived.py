@@ -21,8 +21,9 @@ from envs.anatomy.vasculature import Vasculature
 T = TypeVar("T")
 
 #: Entries each kind keeps: a batch's wall field is large (all its patients, on one device); a
-#: single patient's field less so; pathfinders are small and asked for per patient.
-CAPACITY: dict[str, int] = {"walls": 4, "field": 4, "pathfinder": 64}
+#: single patient's field less so; pathfinders are small and asked for per patient; a checked wall
+#: mesh (`envs.anatomy.mesh_walls`) is host arrays, kept so that a batch's fields share one load.
+CAPACITY: dict[str, int] = {"walls": 4, "field": 4, "pathfinder": 64, "wall_mesh": 16}
 
 _ENTRIES: OrderedDict[tuple, object] = OrderedDict()
 

@@ -46,6 +46,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from envs.anatomy.derived import derived
+from envs.anatomy.mesh_walls import LumenMesh, load_lumen_mesh
 from envs.anatomy.vasculature import Vasculature, Vessel, angle_between_deg
 from kernels.sdf import (
     BLOCK_CELLS,
@@ -536,9 +537,7 @@ def _keep_mask(prim: LumenPrimitives, lower, upper, seg, block_first, band) -> n
             rows = group_rows[mine]
             blocks_of_rows = block_of[rows]
             can_be_min = lower[rows] <= group_upper[mine][blocks_of_rows] + _BOUND_SLACK_MM
-            can_blend = (
-                lower[rows] + group_lower[other][blocks_of_rows] < 2.0 * radius + 2.0 * _BOUND_SLACK_MM
-            )
+            can_blend = lower[rows] + group_lower[other][blocks_of_rows] < 2.0 * radius + 2.0 * _BOUND_SLACK_MM
             keep[rows] |= can_be_min & can_blend
     return keep
 
@@ -577,8 +576,24 @@ def _blend_slots(prim: LumenPrimitives, list_key: np.ndarray, seg: np.ndarray):
     return slot, np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0)
 
 
+def _mesh_patient_lists() -> _PatientLists:
+    """The analytic part of a mesh patient: one empty block, so its lookups never find a list."""
+    empty = np.zeros(0, np.int64)
+    return _PatientLists(
+        origin=np.zeros(3),
+        blocks=np.ones(3, np.int64),
+        block_table=np.full(1, -1, np.int32),
+        num_blocks=0,
+        item_list=empty,
+        item_value=empty,
+        pair_list=empty,
+        pair_slots=empty,
+        pair_blend_mm=np.zeros(0),
+    )
+
+
 def build_field_data(
-    primitives: Sequence[LumenPrimitives],
+    primitives: Sequence[LumenPrimitives | LumenMesh],
     *,
     width_range=DEFAULT_SCALE_RANGE,
     height_range=DEFAULT_SCALE_RANGE,
@@ -589,7 +604,9 @@ def build_field_data(
 ) -> SdfFieldData:
     """Concatenate the segments, grids and candidate lists of several patients into one field.
 
-    `device` is the Warp device that evaluates the bounds of the list build.
+    `device` is the Warp device that evaluates the bounds of the list build. A `LumenMesh`
+    patient contributes its mesh and no segments (`kernels.sdf.SdfFieldData`); the analytic
+    patients' arrays are the same as without it, up to the offsets of their block tables.
     """
     if not primitives:
         raise ValueError("build_field_data needs at least one patient")
@@ -604,12 +621,16 @@ def build_field_data(
     if height_range[0] / width_range[1] == height_range[1] / width_range[0]:
         aspect_bins = 1
 
+    is_mesh = [isinstance(p, LumenMesh) for p in primitives]
     per_patient = [
-        _patient_lists(p, width_range, height_range, band_mm, cell_mm, aspect_bins, device)
-        for p in primitives
+        _mesh_patient_lists()
+        if mesh
+        else _patient_lists(p, width_range, height_range, band_mm, cell_mm, aspect_bins, device)
+        for p, mesh in zip(primitives, is_mesh, strict=True)
     ]
     lists_per_block = CELLS_PER_BLOCK * aspect_bins
-    seg_offset = np.cumsum([0] + [p.num_segments for p in primitives])
+    analytic = [p for p, mesh in zip(primitives, is_mesh, strict=True) if not mesh]
+    seg_offset = np.cumsum([0] + [0 if mesh else p.num_segments for p, mesh in zip(primitives, is_mesh, strict=True)])
     block_offset = np.cumsum([0] + [p.num_blocks for p in per_patient])
     table_offset = np.cumsum([0] + [len(p.block_table) for p in per_patient])
     num_lists = int(block_offset[-1]) * lists_per_block
@@ -630,9 +651,10 @@ def build_field_data(
     def starts(keys: np.ndarray) -> np.ndarray:
         return np.concatenate([[0], np.cumsum(np.bincount(keys, minlength=num_lists))]).astype(np.int32)
 
+    no_segments = np.zeros((0, 4))
     data = SdfFieldData(
-        segment_start=np.concatenate([p.segment_start for p in primitives]),
-        segment_end=np.concatenate([p.segment_end for p in primitives]),
+        segment_start=np.concatenate([no_segments] + [p.segment_start for p in analytic]),
+        segment_end=np.concatenate([no_segments] + [p.segment_end for p in analytic]),
         block_table=np.concatenate(tables).astype(np.int32),
         patient_grid_origin=np.array([p.origin for p in per_patient]),
         patient_grid_blocks=np.array([p.blocks for p in per_patient], dtype=np.int32),
@@ -648,9 +670,26 @@ def build_field_data(
         height_range=height_range,
         num_aspect_bins=aspect_bins,
         patient_names=tuple(p.name for p in primitives),
+        patient_mesh_vertices=tuple(p.vertices if m else None for p, m in zip(primitives, is_mesh, strict=True))
+        if any(is_mesh)
+        else (),
+        patient_mesh_faces=tuple(p.faces if m else None for p, m in zip(primitives, is_mesh, strict=True))
+        if any(is_mesh)
+        else (),
+        mesh_max_dist_mm=_mesh_max_dist_mm(primitives, band_mm),
     )
     data.validate()
     return data
+
+
+def _mesh_max_dist_mm(primitives, band_mm: float) -> float:
+    """A BVH search radius that reaches the wall from anywhere in or near a mesh lumen.
+
+    Half the largest bounding-box extent of any mesh exceeds its deepest interior point; the
+    scaled band divided by the smallest scale reaches back from +band outside.
+    """
+    reach = [0.5 * float(np.max(np.ptp(p.vertices, axis=0))) for p in primitives if isinstance(p, LumenMesh)]
+    return max(reach, default=0.0) + 2.0 * band_mm + 1.0
 
 
 def build_sdf_field(
@@ -665,14 +704,20 @@ def build_sdf_field(
     simplify_tolerance_mm: float = DEFAULT_SIMPLIFY_TOLERANCE_MM,
     device=None,
 ) -> SignedDistanceField:
-    """One `SignedDistanceField` serving every given patient (patient i = the i-th vasculature)."""
+    """One `SignedDistanceField` serving every given patient (patient i = the i-th vasculature).
+
+    A vasculature with a `wall_mesh` gets the signed distance to that mesh
+    (`envs.anatomy.mesh_walls`); the others get the analytic lumen of their centerlines.
+    """
     if isinstance(vasculatures, Vasculature):
         vasculatures = [vasculatures]
     vasculatures = list(vasculatures)
     if not vasculatures:
         raise ValueError("build_sdf_field needs at least one vasculature")
     primitives = [
-        lumen_primitives(v, blend_factor=blend_factor, simplify_tolerance_mm=simplify_tolerance_mm)
+        load_lumen_mesh(v)
+        if v.wall_mesh is not None
+        else lumen_primitives(v, blend_factor=blend_factor, simplify_tolerance_mm=simplify_tolerance_mm)
         for v in vasculatures
     ]
     data = build_field_data(
