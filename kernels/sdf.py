@@ -113,6 +113,7 @@ class SdfField:
     cell_mm: wp.float32
     band_mm: wp.float32
     mesh_max_dist_mm: wp.float32
+    mesh_exact_band_mm: wp.float32
     log_aspect_min: wp.float32
     aspect_bins_per_log: wp.float32
     num_aspect_bins: wp.int32
@@ -322,17 +323,59 @@ def _fillet_rim_point(
 
 
 @wp.func
+def closest_point_on_triangle(p: wp.vec3, a: wp.vec3, b: wp.vec3, c: wp.vec3) -> wp.vec3:
+    """The point of triangle abc nearest p, by its Voronoi regions (Ericson 2005, "Real-Time
+    Collision Detection", section 5.1.5)."""
+    ab = b - a
+    ac = c - a
+    ap = p - a
+    d1 = wp.dot(ab, ap)
+    d2 = wp.dot(ac, ap)
+    if d1 <= 0.0 and d2 <= 0.0:
+        return a
+    bp = p - b
+    d3 = wp.dot(ab, bp)
+    d4 = wp.dot(ac, bp)
+    if d3 >= 0.0 and d4 <= d3:
+        return b
+    vc = d1 * d4 - d3 * d2
+    if vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:
+        return a + ab * (d1 / (d1 - d3))
+    cp = p - c
+    d5 = wp.dot(ab, cp)
+    d6 = wp.dot(ac, cp)
+    if d6 >= 0.0 and d5 <= d6:
+        return c
+    vb = d5 * d2 - d1 * d6
+    if vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0:
+        return a + ac * (d2 / (d2 - d6))
+    va = d3 * d6 - d5 * d4
+    if va <= 0.0 and d4 - d3 >= 0.0 and d5 - d6 >= 0.0:
+        return b + (c - b) * ((d4 - d3) / ((d4 - d3) + (d5 - d6)))
+    denom = 1.0 / (va + vb + vc)
+    return a + ab * (vb * denom) + ac * (vc * denom)
+
+
+@wp.func
 def mesh_sdf_eval(field: SdfField, mesh: wp.uint64, scale_w: float, scale_h: float, p: wp.vec3) -> wp.vec4:
     """`sdf_eval` for a patient whose wall is a triangle mesh (unscaled mm, outward wound).
 
     The nearest point comes from the mesh's BVH (`wp.mesh_query_point_sign_winding_number`); the
     sign from the generalised winding number (Jacobson et al. 2013, "Robust inside-outside
     segmentation using generalized winding numbers", ACM TOG 32(4)), which stays right near
-    small defects. Scaling: with q = S^-1 p, d0 and g the unscaled distance and unit gradient at
-    q, the scaled distance is d0 / |S^-1 g| and the normal normalize(S^-1 g), exact when the
-    wall is a plane near q and first order in d0 times the wall curvature otherwise.
+    small defects and open ends.
+
+    Scaling by S = diag(w, w, h), q = S^-1 p, foot f of q on the unscaled mesh. For w = h the
+    distance is w times the unscaled one, exactly. Otherwise S f is a point of the scaled wall,
+    so r = |p - S f| bounds the scaled distance. Within `mesh_exact_band_mm` of the wall (r at
+    most that) the scaled distance is computed exactly: every triangle whose box meets the
+    unscaled box q +- (r/w, r/w, r/h), which holds the scaled ball of radius r, is scaled and
+    its nearest point found (`closest_point_on_triangle`). Beyond the band, the first-order
+    value d0 / |S^-1 g| with normal normalize(S^-1 g) (g the unit gradient at q; exact for a
+    plane) is used: there only the sign and a rough depth matter.
     """
     inv = wp.vec3(1.0 / scale_w, 1.0 / scale_w, 1.0 / scale_h)
+    scale = wp.vec3(scale_w, scale_w, scale_h)
     q = wp.cw_mul(p, inv)
     hit = wp.mesh_query_point_sign_winding_number(mesh, q, field.mesh_max_dist_mm, 2.0, 0.5)
     if not hit.result:
@@ -346,7 +389,31 @@ def mesh_sdf_eval(field: SdfField, mesh: wp.uint64, scale_w: float, scale_h: flo
     scaled_gradient = wp.cw_mul(gradient, inv)
     stretch = wp.length(scaled_gradient)
     normal = scaled_gradient / stretch
-    return wp.vec4(normal[0], normal[1], normal[2], wp.min(hit.sign * length / stretch, field.band_mm))
+    distance = hit.sign * length / stretch
+    reach = wp.length(p - wp.cw_mul(foot, scale))
+    if scale_w != scale_h and reach <= field.mesh_exact_band_mm:
+        box = wp.cw_mul(wp.vec3(reach, reach, reach), inv)
+        query = wp.mesh_query_aabb(mesh, q - box, q + box)
+        face = wp.int32(0)
+        best = reach
+        best_point = wp.cw_mul(foot, scale)
+        best_face = hit.face
+        while wp.mesh_query_aabb_next(query, face):
+            a = wp.cw_mul(wp.mesh_get_point(mesh, face * 3 + 0), scale)
+            b = wp.cw_mul(wp.mesh_get_point(mesh, face * 3 + 1), scale)
+            c = wp.cw_mul(wp.mesh_get_point(mesh, face * 3 + 2), scale)
+            point = closest_point_on_triangle(p, a, b, c)
+            gap = wp.length(p - point)
+            if gap < best:
+                best = gap
+                best_point = point
+                best_face = face
+        distance = hit.sign * best
+        if best > 1.0e-6:
+            normal = (p - best_point) * (hit.sign / best)
+        else:
+            normal = wp.normalize(wp.cw_mul(wp.mesh_eval_face_normal(mesh, best_face), inv))
+    return wp.vec4(normal[0], normal[1], normal[2], wp.min(distance, field.band_mm))
 
 
 @wp.func
@@ -547,6 +614,8 @@ class SdfFieldData:
     analytic patient; an empty tuple means every patient is analytic. A mesh patient owns no
     segments and a 1 x 1 x 1 block table of -1. `mesh_max_dist_mm` bounds the BVH search: it
     must exceed the deepest point of any lumen (its largest inscribed radius) plus the band.
+    Within `mesh_exact_band_mm` (scaled mm) of a mesh wall the scaled distance is exact, beyond
+    it first order (`mesh_sdf_eval`).
     """
 
     segment_start: np.ndarray
@@ -569,6 +638,7 @@ class SdfFieldData:
     patient_mesh_vertices: tuple = ()
     patient_mesh_faces: tuple = ()
     mesh_max_dist_mm: float = 1.0e4
+    mesh_exact_band_mm: float = 3.0
 
     def mesh_of(self, patient: int) -> tuple[np.ndarray, np.ndarray] | None:
         """(vertices, faces) of a mesh patient, None for an analytic one."""
@@ -617,6 +687,8 @@ class SdfFieldData:
             raise ValueError(f"SDF field has {num_analytic} analytic patients but no segments")
         if not (self.mesh_max_dist_mm > self.band_mm and math.isfinite(self.mesh_max_dist_mm)):
             raise ValueError(f"mesh_max_dist_mm {self.mesh_max_dist_mm!r} must be finite and > band_mm")
+        if not (0.0 <= self.mesh_exact_band_mm <= 50.0):
+            raise ValueError(f"mesh_exact_band_mm {self.mesh_exact_band_mm!r} must be in [0, 50] mm")
         if num_segments > MAX_SEGMENTS:
             raise ValueError(f"{num_segments} segments exceed the {MAX_SEGMENTS} a list item can index")
         for name in ("segment_start", "segment_end"):
@@ -713,6 +785,7 @@ class SignedDistanceField:
         field.cell_mm = float(data.cell_mm)
         field.band_mm = float(data.band_mm)
         field.mesh_max_dist_mm = float(data.mesh_max_dist_mm)
+        field.mesh_exact_band_mm = float(data.mesh_exact_band_mm)
         field.log_aspect_min = math.log(low)
         field.aspect_bins_per_log = data.num_aspect_bins / math.log(high / low) if high > low else 0.0
         field.num_aspect_bins = data.num_aspect_bins

@@ -297,10 +297,16 @@ class Vasculature:
         return float(sum(v.length_mm for v in self.vessels.values()))
 
     def bounds_mm(self) -> tuple[np.ndarray, np.ndarray]:
-        """Axis-aligned bounding box of the lumen (centerlines inflated by their radii)."""
+        """Axis-aligned bounding box of the lumen (centerlines inflated by their radii, and the wall mesh)."""
         pts = np.concatenate([v.points_mm for v in self.vessels.values()])
         rad = np.concatenate([v.radii_mm for v in self.vessels.values()])
-        return (pts - rad[:, None]).min(axis=0), (pts + rad[:, None]).max(axis=0)
+        lo, hi = (pts - rad[:, None]).min(axis=0), (pts + rad[:, None]).max(axis=0)
+        if self.wall_mesh is not None:
+            from envs.anatomy.mesh_walls import load_lumen_mesh  # it builds on this module
+
+            mesh_lo, mesh_hi = load_lumen_mesh(self).bounds_mm()
+            lo, hi = np.minimum(lo, mesh_lo), np.maximum(hi, mesh_hi)
+        return lo, hi
 
     # ----------------------------------------------------------------- serialisation
     def to_dict(self, relative_to: Path | None = None) -> dict:
@@ -390,8 +396,16 @@ class Vasculature:
         """A copy scaled like the paper's augmentation: x, y and radii by `width`, z by `height`.
 
         The simulator applies the same scaling inside its kernels without copying; this is the
-        reference it is checked against.
+        reference it is checked against. A patient with a `wall_mesh` cannot be copied this way
+        (its wall is a file, scaled in the kernels as the affine image of the mesh; see
+        `envs.anatomy.mesh_walls`), so it raises `VasculatureError`.
         """
+        if self.wall_mesh is not None:
+            raise VasculatureError(
+                f"{self.source}: Vasculature.scaled cannot scale the wall mesh {str(self.wall_mesh)!r}; valid: "
+                "a patient without wall_mesh. Mesh walls are scaled in the kernels (kernels.sdf.mesh_sdf_eval); "
+                "scale the mesh vertices by (width, width, height) for a reference"
+            )
         factors = np.array([width, width, height])
         vessels = {n: Vessel(n, v.points_mm * factors, v.radii_mm * width, v.parent) for n, v in self.vessels.items()}
         return Vasculature(
