@@ -86,7 +86,9 @@ def make_config(task=None, patient=None, config: EnvConfig | None = None, **over
 
 def _check_render_mode(render_mode) -> None:
     if render_mode is not None and render_mode not in RENDER_MODES:
-        raise ValueError(f"render_mode {render_mode!r} is not supported; valid: None or one of {RENDER_MODES}")
+        raise ValueError(
+            f"render_mode {render_mode!r} is not supported; valid: None or one of {RENDER_MODES}"
+        )
 
 
 def _spaces() -> tuple[gym.spaces.Box, gym.spaces.Box]:
@@ -247,7 +249,9 @@ class ThromboNavVectorEnv(VectorEnv):
         else:
             mask = np.asarray(mask)
             if mask.shape != (self.num_envs,) or mask.dtype != np.bool_:
-                raise ValueError(f"reset_mask must be a ({self.num_envs},) bool array, got {mask.dtype} {mask.shape}")
+                raise ValueError(
+                    f"reset_mask must be a ({self.num_envs},) bool array, got {mask.dtype} {mask.shape}"
+                )
             td = self._reset_where(mask)
         return self._observations(td), _with_masks(_step_info(self.env, td))
 

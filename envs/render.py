@@ -72,9 +72,13 @@ class FluoroscopyRenderer:
     ) -> None:
         for name, value in (("width_px", width_px), ("height_px", height_px)):
             if not (isinstance(value, int | np.integer) and 16 <= value <= 4096):
-                raise ValueError(f"FluoroscopyRenderer.{name} = {value!r} is invalid; must be an int in [16, 4096]")
+                raise ValueError(
+                    f"FluoroscopyRenderer.{name} = {value!r} is invalid; must be an int in [16, 4096]"
+                )
         if not (np.isfinite(attenuation_per_mm) and attenuation_per_mm > 0):
-            raise ValueError(f"attenuation_per_mm = {attenuation_per_mm!r} is invalid; must be finite and > 0")
+            raise ValueError(
+                f"attenuation_per_mm = {attenuation_per_mm!r} is invalid; must be finite and > 0"
+            )
         self.env = env
         self.width_px = int(width_px)
         self.height_px = int(height_px)
@@ -185,14 +189,21 @@ class FluoroscopyRenderer:
             steps = np.linalg.norm(np.diff(pixels, axis=0), axis=1)
             counts = np.maximum(1, np.ceil(steps * STROKE_SAMPLES_PER_PX)).astype(int)
             seg = np.repeat(np.arange(len(steps)), counts)
-            frac = (np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)) / np.repeat(counts, counts)
+            frac = (np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)) / np.repeat(
+                counts, counts
+            )
             samples = pixels[seg] + frac[:, None] * (pixels[seg + 1] - pixels[seg])
             samples = np.concatenate([samples, pixels[-1:]])
         else:
             samples = pixels
         centres = np.floor(samples).astype(int)
         brush = (centres[:, None, :] + _disc_offsets(radius_px)[None]).reshape(-1, 2)
-        keep = (brush[:, 0] >= 0) & (brush[:, 0] < image.shape[0]) & (brush[:, 1] >= 0) & (brush[:, 1] < image.shape[1])
+        keep = (
+            (brush[:, 0] >= 0)
+            & (brush[:, 0] < image.shape[0])
+            & (brush[:, 1] >= 0)
+            & (brush[:, 1] < image.shape[1])
+        )
         brush = brush[keep]
         image[brush[:, 0], brush[:, 1]] = level
 
@@ -224,7 +235,9 @@ class FluoroscopyRenderer:
         rgb = np.repeat(np.round(grey * 255.0).astype(np.uint8)[:, :, None], 3, axis=2)
         target_mm = self.env.target_mm[env_id].detach().cpu().double().numpy()
         target_radius_mm = float(self.env.target_radius_mm[env_id])
-        self._ring(rgb, self._patient_mm_to_pixels(env_id, target_mm), target_radius_mm / mm_per_px, TARGET_RGB)
+        self._ring(
+            rgb, self._patient_mm_to_pixels(env_id, target_mm), target_radius_mm / mm_per_px, TARGET_RGB
+        )
         return rgb
 
 
@@ -243,7 +256,9 @@ def encode_gif(frames: Sequence[np.ndarray], fps: float) -> bytes:
     images = [Image.fromarray(np.asarray(f, dtype=np.uint8)) for f in frames]
     buffer = io.BytesIO()
     duration_ms = max(20, int(round(1000.0 / fps)))
-    images[0].save(buffer, format="GIF", save_all=True, append_images=images[1:], duration=duration_ms, loop=0)
+    images[0].save(
+        buffer, format="GIF", save_all=True, append_images=images[1:], duration=duration_ms, loop=0
+    )
     return buffer.getvalue()
 
 
@@ -291,7 +306,9 @@ class EpisodeRecording:
     steps: int
 
 
-def record_episode(env, policy, max_steps: int, renderer: FluoroscopyRenderer | None = None) -> EpisodeRecording:
+def record_episode(
+    env, policy, max_steps: int, renderer: FluoroscopyRenderer | None = None
+) -> EpisodeRecording:
     """Reset `env` (a `ThromboNavEnv`, possibly inside a TorchRL `TransformedEnv`) and run `policy` on it.
 
     Records environment 0 from its first state until its episode ends or `max_steps` steps pass:

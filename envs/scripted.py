@@ -187,7 +187,9 @@ class ScriptedController:
             on_route[sim.paths.vessel_index(patient, name)] = True
         return route, np.array(branch_s), on_route.to(env.device)
 
-    def _store_routes(self, env_ids: np.ndarray, routes: list[np.ndarray], branches: list[np.ndarray]) -> None:
+    def _store_routes(
+        self, env_ids: np.ndarray, routes: list[np.ndarray], branches: list[np.ndarray]
+    ) -> None:
         resampled = []
         for route in routes:
             s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(route, axis=0), axis=1))])
@@ -205,7 +207,9 @@ class ScriptedController:
             self._route[env_id, m:] = torch.as_tensor(points[-1], device=dev)
             # Pad arc positions strictly increasing past the end, so searchsorted stays on the last point.
             self._route_s[env_id, :m] = torch.as_tensor(grid, device=dev)
-            self._route_s[env_id, m:] = grid[-1] + 1.0 + torch.arange(width - m, dtype=torch.float64, device=dev)
+            self._route_s[env_id, m:] = (
+                grid[-1] + 1.0 + torch.arange(width - m, dtype=torch.float64, device=dev)
+            )
             self._route_length[env_id] = float(grid[-1])
             self._branch_s[env_id] = math.inf
             self._branch_s[env_id, : len(branch_s)] = torch.as_tensor(branch_s, device=dev)
@@ -277,16 +281,22 @@ class ScriptedController:
         wire_on_route, catheter_on_route = self._tips_on_route()
         improved = path < self._best_path - cfg.stall_progress_mm
         self._best_path = torch.where(improved, path, self._best_path)
-        self._since_progress = torch.where(improved, torch.zeros_like(self._since_progress), self._since_progress + 1)
+        self._since_progress = torch.where(
+            improved, torch.zeros_like(self._since_progress), self._since_progress + 1
+        )
         advancing = self.mode == ADVANCE
         start_retract = advancing & (~wire_on_route | (self._since_progress >= cfg.stall_steps))
         self.recoveries += start_retract.long()
-        self._retract_left = torch.where(start_retract, cfg.retract_steps, self._retract_left - 1).clamp(min=0)
+        self._retract_left = torch.where(start_retract, cfg.retract_steps, self._retract_left - 1).clamp(
+            min=0
+        )
         self.mode = torch.where(start_retract, RETRACT, self.mode)
         finished = (self.mode == RETRACT) & (self._retract_left == 0) & wire_on_route
         self.mode = torch.where(finished, ADVANCE, self.mode)
         self._best_path = torch.where(finished, path, self._best_path)
-        self._since_progress = torch.where(finished, torch.zeros_like(self._since_progress), self._since_progress)
+        self._since_progress = torch.where(
+            finished, torch.zeros_like(self._since_progress), self._since_progress
+        )
         retracting = self.mode == RETRACT
 
         wire_translation = torch.where(retracting, -cfg.retract_speed * torch.ones_like(push), push)

@@ -223,7 +223,9 @@ class ThromboNavEnv(EnvBase):
         factors = np.array([width, width, height])
         # The wire tip starts at the start point: its inserted length is the scaled route length.
         wire_in = float(np.linalg.norm(np.diff(start.route_mm * factors, axis=0), axis=1).sum())
-        episode_start = EpisodeStart(p, width, height, start.route_mm, max(0.0, wire_in - cfg.catheter_lag_mm), wire_in)
+        episode_start = EpisodeStart(
+            p, width, height, start.route_mm, max(0.0, wire_in - cfg.catheter_lag_mm), wire_in
+        )
         box = normalisation_box(self.view.project_np(self._projected_lumen[p] * factors))
         return episode_start, target.point_mm * factors, target.radius_mm * width, task.index, p, box
 

@@ -52,6 +52,13 @@ Each list names its blend pairs (two slots and a radius). After the candidate lo
 evaluates each pair's rolling-ball term from the two groups' nearest segments and takes the normal of
 the winning term: the nearest ball's, or the direction to the rim point.
 
+Mesh patients. A patient whose `Vasculature.wall_mesh` names a lumen mesh has no segments; its
+`patient_mesh` entry is the id of a `wp.Mesh` of the closed, outward-wound surface that
+`envs.anatomy.mesh_walls` makes, and `sdf_eval` hands its queries to `mesh_sdf_eval` (nearest
+point from the BVH, winding-number sign, exact scaled distance within `mesh_exact_band_mm`). The
+analytic patients of the same batch take the same code path as before, bit for bit. Why direct
+mesh queries rather than a grid of their values: BENCHMARKS.md, "Mesh walls".
+
 Design choices (analytic field rather than a baked `wp.Volume`, rolling ball rather than a smooth
 min): docs/design.md. Units are millimetres. Coordinates are in the patient frame (+z cranial,
 +x patient-left, -y anterior), scaled about its origin as `Vasculature.scaled` does.
@@ -700,7 +707,9 @@ class SdfFieldData:
         _expect_shape("patient_block_table_start", self.patient_block_table_start, (num_patients,))
         if np.any(self.patient_grid_blocks < 1):
             raise ValueError(f"patient_grid_blocks must be >= 1, got {self.patient_grid_blocks.tolist()}")
-        table_end = self.patient_block_table_start + np.prod(self.patient_grid_blocks.astype(np.int64), axis=1)
+        table_end = self.patient_block_table_start + np.prod(
+            self.patient_grid_blocks.astype(np.int64), axis=1
+        )
         if np.any(self.patient_block_table_start < 0) or np.any(table_end > len(self.block_table)):
             raise ValueError(f"patient block tables run outside block_table (length {len(self.block_table)})")
         num_lists = self.num_lists
@@ -761,7 +770,9 @@ class SignedDistanceField:
             field.block_table = wp.array(data.block_table.astype(np.int32), dtype=wp.int32)
             field.patient_grid_origin = wp.array(data.patient_grid_origin.astype(np.float32), dtype=wp.vec3)
             field.patient_grid_blocks = wp.array(data.patient_grid_blocks.astype(np.int32), dtype=wp.vec3i)
-            field.patient_block_table_start = wp.array(data.patient_block_table_start.astype(np.int32), dtype=wp.int32)
+            field.patient_block_table_start = wp.array(
+                data.patient_block_table_start.astype(np.int32), dtype=wp.int32
+            )
             field.list_start = wp.array(data.list_start.astype(np.int32), dtype=wp.int32)
             field.list_items = wp.array(data.list_items.astype(np.int32), dtype=wp.int32)
             field.list_pair_start = wp.array(data.list_pair_start.astype(np.int32), dtype=wp.int32)
@@ -809,7 +820,9 @@ class SignedDistanceField:
         if arr.ndim == 1:
             arr = arr[None, :]
         if arr.ndim != 2 or arr.shape[1] != 2:
-            raise ValueError(f"scales must have shape (2,) or (E, 2) as (width, height), got {np.shape(scales)}")
+            raise ValueError(
+                f"scales must have shape (2,) or (E, 2) as (width, height), got {np.shape(scales)}"
+            )
         for column, name, (low, high) in (
             (0, "width", self.data.width_range),
             (1, "height", self.data.height_range),
@@ -828,7 +841,9 @@ class SignedDistanceField:
         """Validate patient indices (scalar or (E,)) against the field's patients; return int32 (E,)."""
         arr = np.atleast_1d(np.asarray(patient_index))
         if arr.ndim != 1 or not np.issubdtype(arr.dtype, np.integer):
-            raise ValueError(f"patient_index must be an int or a 1-D int array, got {np.asarray(patient_index)!r}")
+            raise ValueError(
+                f"patient_index must be an int or a 1-D int array, got {np.asarray(patient_index)!r}"
+            )
         bad = (arr < 0) | (arr >= self.num_patients)
         if np.any(bad):
             raise ValueError(
@@ -882,10 +897,14 @@ class SignedDistanceField:
 
     def _query_warp(self, points, patient_index, scales, validate: bool):
         if points.dtype != wp.vec3 or points.ndim != 2:
-            raise ValueError(f"warp points_mm must be a 2-D vec3 array (E, N), got {points.dtype} ndim {points.ndim}")
+            raise ValueError(
+                f"warp points_mm must be a 2-D vec3 array (E, N), got {points.dtype} ndim {points.ndim}"
+            )
         for name, arr, dtype in (("patient_index", patient_index, wp.int32), ("scales", scales, wp.vec2)):
             if not isinstance(arr, wp.array) or arr.dtype != dtype or arr.shape != (points.shape[0],):
-                raise ValueError(f"warp {name} must be a {dtype.__name__} array of shape ({points.shape[0]},)")
+                raise ValueError(
+                    f"warp {name} must be a {dtype.__name__} array of shape ({points.shape[0]},)"
+                )
             if arr.device != self.device or points.device != self.device:
                 raise ValueError(f"warp inputs must live on the field's device {self.device}")
         if validate:

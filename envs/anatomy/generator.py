@@ -197,7 +197,9 @@ class GeneratorParameters:
         for side in ("right", "left"):
             value = getattr(self, f"{side}_tortuosity")
             if isinstance(value, bool) or not isinstance(value, int | float) or not low <= value <= high:
-                raise ValueError(f"{side}_tortuosity {value!r} is out of range; it must be in [{low}, {high}]")
+                raise ValueError(
+                    f"{side}_tortuosity {value!r} is out of range; it must be in [{low}, {high}]"
+                )
         if self.elevation_ratio is not None:
             low, high = ELEVATION_RATIO_RANGES[self.arch_type]
             value = self.elevation_ratio
@@ -217,7 +219,9 @@ class GeneratorParameters:
         """Parameters from `to_dict` output (as stored in a patient file's metadata)."""
         unknown = sorted(set(data) - set(cls.__dataclass_fields__))
         if unknown:
-            raise ValueError(f"unknown generator parameter(s) {unknown}; valid: {sorted(cls.__dataclass_fields__)}")
+            raise ValueError(
+                f"unknown generator parameter(s) {unknown}; valid: {sorted(cls.__dataclass_fields__)}"
+            )
         return cls(**data)
 
 
@@ -398,7 +402,9 @@ def _lower_body_cached(seed: int) -> tuple[Vessel, ...]:
         access = np.array([65.0 * sign, -29.0, -144.0]) + draw.jitter(1.5)
         mid_external = 0.5 * (iliac_bifurcation + inguinal_ligament) + np.array([6.0 * sign, -4.0, 0.0])
         mid_common = 0.5 * (aortic_bifurcation + iliac_bifurcation) + draw.jitter(1.5)
-        chain = np.array([access, inguinal_ligament, mid_external, iliac_bifurcation, mid_common, aortic_bifurcation])
+        chain = np.array(
+            [access, inguinal_ligament, mid_external, iliac_bifurcation, mid_common, aortic_bifurcation]
+        )
         dense, knots = _spline(chain)
         pieces = {  # vessel: (dense piece from the access upward, radius at its lower and upper end)
             "common_femoral": (dense[: knots[1] + 1], 0.97 * r_cfa, r_cfa),
@@ -486,7 +492,10 @@ def build_shared_lower_body(seed: int = LOWER_BODY_SEED) -> dict[str, Vessel]:
     published patients all use `LOWER_BODY_SEED`. Returns fresh copies, safe to modify.
     """
     seed = _validate_seed(seed)
-    return {v.name: Vessel(v.name, v.points_mm.copy(), v.radii_mm.copy(), v.parent) for v in _lower_body_cached(seed)}
+    return {
+        v.name: Vessel(v.name, v.points_mm.copy(), v.radii_mm.copy(), v.parent)
+        for v in _lower_body_cached(seed)
+    }
 
 
 def join_lower_body(
@@ -665,11 +674,15 @@ def _carotid_route(
     undulation = np.zeros_like(dense)
     for mode, (low, high, weight) in enumerate(((70.0, 95.0, 1.0), (32.0, 45.0, None))):
         wavelength = draw.uniform(f"{side}_undulation_{mode}_wavelength_mm", low, high)
-        phase = 2.0 * math.pi * arc / wavelength + draw.uniform(f"{side}_undulation_{mode}_phase_rad", 0.0, 2 * math.pi)
+        phase = 2.0 * math.pi * arc / wavelength + draw.uniform(
+            f"{side}_undulation_{mode}_phase_rad", 0.0, 2 * math.pi
+        )
         depth = draw.uniform(f"{side}_undulation_{mode}_depth_ratio", 0.3, 0.8)
         if weight is None:
             weight = draw.uniform(f"{side}_undulation_{mode}_weight", 0.25, 0.5)
-        undulation += weight * (np.cos(phase)[:, None] * lateral + depth * np.sin(phase)[:, None] * anteroposterior)
+        undulation += weight * (
+            np.cos(phase)[:, None] * lateral + depth * np.sin(phase)[:, None] * anteroposterior
+        )
     return _CarotidRoute(dense=dense, bifurcation_index=knots[2], undulation=window[:, None] * undulation)
 
 
@@ -733,7 +746,8 @@ class _UpperBody:
             "vertebral",
         )
         self.neck = {
-            side: {name: draw.diameter(f"{side}_{name}", name) for name in neck_names} for side in ("right", "left")
+            side: {name: draw.diameter(f"{side}_{name}", name) for name in neck_names}
+            for side in ("right", "left")
         }
         self.r_lcca_origin = max(
             self.dia["left_common_carotid_origin"] / 2.0, 1.05 * self.neck["left"]["common_carotid"] / 2.0
@@ -759,7 +773,11 @@ class _UpperBody:
         theta = np.linspace(0.0, math.pi, 4001)
         half_width = np.where(theta <= 0.5 * math.pi, half_width_desc, half_width_asc)
         height = np.where(theta <= 0.5 * math.pi, height_desc, height_asc)
-        dense = apex + (half_width * np.cos(theta))[:, None] * across - (height * (1.0 - np.sin(theta)))[:, None] * _Z
+        dense = (
+            apex
+            + (half_width * np.cos(theta))[:, None] * across
+            - (height * (1.0 - np.sin(theta)))[:, None] * _Z
+        )
         r_isthmus, r_distal = dia["aortic_isthmus"] / 2.0, dia["distal_arch"] / 2.0
         r_proximal, r_ascending = dia["proximal_arch"] / 2.0, dia["ascending_aorta"] / 2.0
         self.r_arch_end = 0.5 * (r_proximal + r_ascending)
@@ -775,7 +793,9 @@ class _UpperBody:
             ),
         )
         top_z = arch.points_mm[int(np.argmax(arch.points_mm[:, 2])), 2]
-        self.arch = Vessel(arch.name, arch.points_mm - np.array([0.0, 0.0, top_z]), arch.radii_mm, arch.parent)
+        self.arch = Vessel(
+            arch.name, arch.points_mm - np.array([0.0, 0.0, top_z]), arch.radii_mm, arch.parent
+        )
         self.normals = _outward_normals(self.arch.points_mm, np.cross(across, _Z))
         self.vessels["aortic_arch"] = self.arch
 
@@ -791,7 +811,9 @@ class _UpperBody:
             "aortic_arch",
             dense,
             AORTA_SPACING_MM,
-            lambda arc, total: _profile(arc, [0.0, 0.4 * total, total], [self.r_arch_end, r_ascending, r_sinus]),
+            lambda arc, total: _profile(
+                arc, [0.0, 0.4 * total, total], [self.r_arch_end, r_ascending, r_sinus]
+            ),
             top,
         )
 
@@ -799,7 +821,9 @@ class _UpperBody:
         """The BCT, placed on the arch so the measured elevation ratio equals the target exactly."""
         draw, arch = self.draw, self.arch
         if self.params.elevation_ratio is None:
-            self.elevation = draw.uniform("elevation_ratio_target", *ELEVATION_RATIO_DRAW[self.params.arch_type])
+            self.elevation = draw.uniform(
+                "elevation_ratio_target", *ELEVATION_RATIO_DRAW[self.params.arch_type]
+            )
         else:
             self.elevation = float(self.params.elevation_ratio)
             draw.record["elevation_ratio_target"] = self.elevation
@@ -843,7 +867,9 @@ class _UpperBody:
             ]
         )
         self.bifurcation = {"right": right, "left": left}
-        self.ica_rise = {side: draw.normal(f"{side}_ica_rise_mm", 75.0, 8.0, 60.0, 90.0) for side in ("right", "left")}
+        self.ica_rise = {
+            side: draw.normal(f"{side}_ica_rise_mm", 75.0, 8.0, 60.0, 90.0) for side in ("right", "left")
+        }
 
     def _left_origins(self) -> None:
         """LCCA and LSA origins: normal, both on the arch beyond the BCT; bovine, LCCA from the BCT."""
@@ -873,7 +899,9 @@ class _UpperBody:
         else:
             origin, direction, lead = self.lcca_origin, self.lcca_direction, self.lcca_lead
             parent, r_origin = self.lcca_parent.name, self.r_lcca_origin
-        route = _carotid_route(self.draw, side, origin, direction, lead, self.bifurcation[side], self.ica_rise[side])
+        route = _carotid_route(
+            self.draw, side, origin, direction, lead, self.bifurcation[side], self.ica_rise[side]
+        )
         amplitude = _solve_amplitude(route, getattr(self.params, f"{side}_tortuosity"))
         self.draw.record[f"{side}_undulation_amplitude_mm"] = amplitude
         cca_points, ica_points = route.split(amplitude)
@@ -1097,7 +1125,9 @@ def find_lumen_overlaps(
     return overlaps
 
 
-def generate_vasculature(seed: int, params: GeneratorParameters | None = None, name: str | None = None) -> Vasculature:
+def generate_vasculature(
+    seed: int, params: GeneratorParameters | None = None, name: str | None = None
+) -> Vasculature:
     """A complete femoral-to-carotid vasculature for `seed` and `params` (defaults: type I, normal).
 
     The shared lower body (`LOWER_BODY_SEED`) is scaled and joined to this seed's arch, then the

@@ -173,7 +173,8 @@ def load_vasculature(
         raise VasculatureError(f"{path}: no such file or folder")
     if coordinate_system is not None and str(coordinate_system).upper() not in COORDINATE_SYSTEMS:
         raise VasculatureError(
-            f"coordinate_system {coordinate_system!r} is not supported; use one of {', '.join(COORDINATE_SYSTEMS)}"
+            f"coordinate_system {coordinate_system!r} is not supported; "
+            f"use one of {', '.join(COORDINATE_SYSTEMS)}"
         )
     if units is not None and units not in UNIT_TO_MM:
         raise VasculatureError(f"units {units!r} is not supported; use one of {', '.join(UNIT_TO_MM)}")
@@ -228,7 +229,9 @@ def _unit_factor(value, where: str, what: str) -> float:
     if isinstance(value, list | tuple) and value and all(v == value[0] for v in value):
         value = value[0]
     if not isinstance(value, str) or value.strip().lower() not in UNIT_TO_MM:
-        raise VasculatureError(f"{where}: {what} {value!r} is not supported; use one of {', '.join(UNIT_TO_MM)}")
+        raise VasculatureError(
+            f"{where}: {what} {value!r} is not supported; use one of {', '.join(UNIT_TO_MM)}"
+        )
     return UNIT_TO_MM[value.strip().lower()]
 
 
@@ -284,7 +287,9 @@ def _read_markups(path: Path) -> list[Curve]:
             except (TypeError, ValueError):
                 xyz = []
             if len(xyz) != 3:
-                raise VasculatureError(f"{where}: controlPoints[{j}] has no 3-number 'position' (got {position!r})")
+                raise VasculatureError(
+                    f"{where}: controlPoints[{j}] has no 3-number 'position' (got {position!r})"
+                )
             positions.append(xyz)
         points = _frame_to_patient(np.array(positions, dtype=np.float64).reshape(-1, 3) * factor, system)
         radii = _markup_radii(markup, control_points, where, factor)
@@ -305,7 +310,9 @@ def _markup_radii(markup: Mapping, control_points: list, where: str, coordinate_
         if values is None:
             continue
         try:
-            radii = np.array([float(v[0]) if isinstance(v, list | tuple) and len(v) == 1 else float(v) for v in values])
+            radii = np.array(
+                [float(v[0]) if isinstance(v, list | tuple) and len(v) == 1 else float(v) for v in values]
+            )
         except (TypeError, ValueError) as err:
             raise VasculatureError(f"{where}: measurements[{k}] ({title!r}) has non-numeric values") from err
         if len(radii) != count:
@@ -394,7 +401,9 @@ def _read_vtp(path: Path, coordinate_system: str | None, units: str | None) -> t
         )
     line_count = polydata.GetNumberOfLines()
     if line_count == 0:
-        raise VasculatureError(f"{path}: has no line cells; a centerline model stores each vessel as a polyline")
+        raise VasculatureError(
+            f"{path}: has no line cells; a centerline model stores each vessel as a polyline"
+        )
 
     points = vtk_to_numpy(polydata.GetPoints().GetData()).astype(np.float64)
     radius_array, radius_name = _find_array(polydata.GetPointData(), VTP_RADIUS_ARRAYS)
@@ -448,7 +457,9 @@ def _read_vtp(path: Path, coordinate_system: str | None, units: str | None) -> t
     space = space or "LPS"
     sidecar_units = sidecar.get("units") if sidecar else None
     if units is not None and sidecar_units is not None and sidecar_units != units:
-        raise VasculatureError(f"{sidecar_path}: declares units {sidecar_units!r} but units={units!r} was passed")
+        raise VasculatureError(
+            f"{sidecar_path}: declares units {sidecar_units!r} but units={units!r} was passed"
+        )
     unit = units or sidecar_units or "mm"
     factor = _unit_factor(unit, str(sidecar_path if sidecar_units else path), "units")
     points = _frame_to_patient(points * factor, space)
@@ -504,7 +515,9 @@ def _clean_curve(curve: Curve) -> Curve:
         keep = np.concatenate([[True], np.linalg.norm(np.diff(points, axis=0), axis=1) > DUPLICATE_POINT_MM])
         points, radii = points[keep], radii[keep]
     if len(points) < 2:
-        raise VasculatureError(f"{curve.where}: needs at least 2 distinct centerline points, got {len(points)}")
+        raise VasculatureError(
+            f"{curve.where}: needs at least 2 distinct centerline points, got {len(points)}"
+        )
     return Curve(curve.name, points, radii, curve.where)
 
 
@@ -544,7 +557,8 @@ def vasculature_from_curves(
     for curve in curves:
         if curve.name in cleaned:
             raise VasculatureError(
-                f"{source}: duplicated vessel {curve.name!r}: in {cleaned[curve.name].where} and in {curve.where}"
+                f"{source}: duplicated vessel {curve.name!r}: in {cleaned[curve.name].where} "
+                f"and in {curve.where}"
             )
         cleaned[curve.name] = _clean_curve(curve)
     if not cleaned:

@@ -98,7 +98,9 @@ def lumen_surface_mesh(
     # No sample exactly on the wall: it would give zero-area triangles.
     values[values == 0.0] = 1e-6 * voxel_mm
     fill = np.float32(tile_reach)
-    values = np.concatenate([np.full((1,) + values.shape[1:], fill), np.full((1,) + values.shape[1:], -fill), values])
+    values = np.concatenate(
+        [np.full((1,) + values.shape[1:], fill), np.full((1,) + values.shape[1:], -fill), values]
+    )
 
     vertices, faces, num_vertices = [], [], 0
     edge = CHUNK_TILES * TILE_SAMPLES
@@ -144,7 +146,8 @@ def export_mesh(mesh: trimesh.Trimesh, path: str | Path) -> Path:
     file_type = EXPORT_FORMATS.get(path.suffix.lower())
     if file_type is None:
         raise ValueError(
-            f"cannot export a mesh to {str(path)!r}: suffix {path.suffix!r} is not one of {', '.join(EXPORT_FORMATS)}"
+            f"cannot export a mesh to {str(path)!r}: suffix {path.suffix!r} is not one of "
+            f"{', '.join(EXPORT_FORMATS)}"
         )
     data = mesh.export(file_type=file_type)
     atomic_write_bytes(path, data.encode("utf-8") if isinstance(data, str) else data)

@@ -25,8 +25,9 @@ sampled every `ENCLOSURE_STEP_MM`; the first sample more than `ENCLOSURE_TOLERAN
 is reported with the vessel and its arc length. The usual causes (another frame: LPS against
 RAS negates x and y; cm against mm scales by 10) are tried, and one that fits is named.
 
-Scaling augmentation needs no rebuild: the kernel maps each query back to the unscaled mesh
-(see `kernels.sdf.mesh_sdf_eval`). The scaled wall is the affine image S M of the mesh, S =
+Scaling augmentation needs no rebuild: the kernel maps each query back to the unscaled mesh and
+is exact near the wall at every scale (see `kernels.sdf.mesh_sdf_eval`). The scaled wall is the
+affine image S M of the mesh, S =
 diag(w, w, h); for the analytic field radii scale by w, so the two agree exactly only for
 w = h, and otherwise differ by under |w - h| r sin(tilt) for a vessel of radius r whose axis
 tilts from z.
@@ -251,19 +252,28 @@ def check_encloses(vasculature: Vasculature, lumen: LumenMesh, device: str = "cp
     vessel = names[owner[i]]
     length = float(arcs[owner == owner[i]][-1])
     hint = "check that mesh and centerlines share one frame (LPS or RAS) and one unit (mm)"
-    if np.all(outside[owner == owner[i]][np.flatnonzero(owner == owner[i]) >= i]) and not vasculature.children(vessel):
+    mine = np.flatnonzero(owner == owner[i])
+    if np.all(outside[mine[mine >= i]]) and not vasculature.children(vessel):
         hint = "the centerline runs on past an outlet of the mesh: trim the centerline or extend the mesh"
     for description, matrix in _FRAME_GUESSES:
         moved = mesh_signed_distance(lumen, points @ matrix.T, device=device)
         if np.mean(moved <= ENCLOSURE_TOLERANCE_MM) > 0.95:
             hint = f"the mesh does enclose them if {description}"
             break
+    # The field is clamped at the band (`envs.anatomy.sdf.DEFAULT_BAND_MM`).
+    depth = f"{distance[i]:.2f} mm" if distance[i] < _band_mm() - 1e-3 else f"at least {_band_mm():g} mm"
     raise VasculatureError(
         f"{vasculature.source}: wall mesh {lumen.source} does not enclose the centerline of vessel {vessel!r}: "
         f"it leaves the mesh at arc {arcs[i]:.1f} mm of {length:.1f} mm, point {np.round(points[i], 2).tolist()} "
-        f"is {distance[i]:.2f} mm outside ({outside.mean():.0%} of all centerline samples are outside; "
+        f"is {depth} outside ({outside.mean():.0%} of all centerline samples are outside; "
         f"valid: every centerline inside, within {ENCLOSURE_TOLERANCE_MM} mm); {hint}"
     )
+
+
+def _band_mm() -> float:
+    from envs.anatomy.sdf import DEFAULT_BAND_MM  # sdf imports this module
+
+    return DEFAULT_BAND_MM
 
 
 def mesh_signed_distance(lumen: LumenMesh, points_mm, scale=(1.0, 1.0), device: str = "cpu"):

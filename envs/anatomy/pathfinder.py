@@ -47,7 +47,6 @@ _PROJECT_CHUNK = 512
 _OWNED_STEP_MM = 0.25
 _OWNED_BISECTIONS = 20
 
-
 def _as_points(values, what: str) -> np.ndarray:
     points = np.asarray(values, dtype=np.float64)
     if points.ndim == 1 and points.shape == (3,):
@@ -523,5 +522,7 @@ class PathfinderBatch:
         vessel = wp.empty(count, dtype=wp.int32, device=device)
         arc = wp.empty(count, dtype=wp.float32, device=device)
         length = wp.empty(count, dtype=wp.float32, device=device)
-        self.graph.path_length_to_target(points, patients, scales, target_vessel, target_arc, vessel, arc, length)
+        self.graph.path_length_to_target(
+            points, patients, scales, target_vessel, target_arc, vessel, arc, length
+        )
         return length.numpy().astype(np.float64)

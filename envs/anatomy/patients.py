@@ -48,7 +48,9 @@ class PatientSpec:
 
 def _spec(number: int, arch_type: str, branching: str, right: float, left: float) -> PatientSpec:
     patient_id = f"P{number:02d}"
-    params = GeneratorParameters(arch_type=arch_type, branching=branching, right_tortuosity=right, left_tortuosity=left)
+    params = GeneratorParameters(
+        arch_type=arch_type, branching=branching, right_tortuosity=right, left_tortuosity=left
+    )
     return PatientSpec(patient_id, 100 + number, params)
 
 

@@ -537,7 +537,9 @@ def _keep_mask(prim: LumenPrimitives, lower, upper, seg, block_first, band) -> n
             rows = group_rows[mine]
             blocks_of_rows = block_of[rows]
             can_be_min = lower[rows] <= group_upper[mine][blocks_of_rows] + _BOUND_SLACK_MM
-            can_blend = lower[rows] + group_lower[other][blocks_of_rows] < 2.0 * radius + 2.0 * _BOUND_SLACK_MM
+            can_blend = (
+                lower[rows] + group_lower[other][blocks_of_rows] < 2.0 * radius + 2.0 * _BOUND_SLACK_MM
+            )
             keep[rows] |= can_be_min & can_blend
     return keep
 
@@ -685,8 +687,8 @@ def build_field_data(
 def _mesh_max_dist_mm(primitives, band_mm: float) -> float:
     """A BVH search radius that reaches the wall from anywhere in or near a mesh lumen.
 
-    Half the largest bounding-box extent of any mesh exceeds its deepest interior point; the
-    scaled band divided by the smallest scale reaches back from +band outside.
+    Half the largest bounding-box extent of any mesh exceeds its deepest interior point; twice
+    the band covers a point at +band outside (scaled mm) at any scale down to 0.5.
     """
     reach = [0.5 * float(np.max(np.ptp(p.vertices, axis=0))) for p in primitives if isinstance(p, LumenMesh)]
     return max(reach, default=0.0) + 2.0 * band_mm + 1.0

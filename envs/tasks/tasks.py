@@ -89,7 +89,8 @@ def _finder(vasculature: Vasculature, pathfinder: Pathfinder | None) -> Pathfind
         vasculature
     ):
         raise ValueError(
-            f"the pathfinder was built for vasculature {pathfinder.vasculature.name!r}, not for {vasculature.name!r}"
+            f"the pathfinder was built for vasculature {pathfinder.vasculature.name!r}, "
+            f"not for {vasculature.name!r}"
         )
     return pathfinder
 
@@ -114,11 +115,14 @@ class Task:
         for role, vessel in (("start_vessel", self.start_vessel), ("target_vessel", self.target_vessel)):
             if vessel not in VESSEL_NAMES:
                 raise ValueError(
-                    f"task {self.name!r}: {role} {vessel!r} is not a vessel name; valid: {', '.join(VESSEL_NAMES)}"
+                    f"task {self.name!r}: {role} {vessel!r} is not a vessel name; "
+                    f"valid: {', '.join(VESSEL_NAMES)}"
                 )
         if self.start_vessel == self.target_vessel:
             raise ValueError(f"task {self.name!r}: start and target vessel are both {self.start_vessel!r}")
-        object.__setattr__(self, "start_window", _check_window(self.start_window, f"task {self.name!r} start_window"))
+        object.__setattr__(
+            self, "start_window", _check_window(self.start_window, f"task {self.name!r} start_window")
+        )
         object.__setattr__(
             self, "target_window", _check_window(self.target_window, f"task {self.name!r} target_window")
         )
@@ -175,7 +179,9 @@ class Task:
         finder = _finder(vasculature, pathfinder)
         length = float(finder.length_mm[finder.index_of(vessel)])
         owned = finder.owned_arc_intervals(vessel)
-        clipped = np.stack([np.maximum(owned[:, 0], lo * length), np.minimum(owned[:, 1], hi * length)], axis=1)
+        clipped = np.stack(
+            [np.maximum(owned[:, 0], lo * length), np.minimum(owned[:, 1], hi * length)], axis=1
+        )
         return clipped[clipped[:, 1] > clipped[:, 0]]
 
     def sample_arcs(
@@ -196,7 +202,9 @@ class Task:
         k = np.minimum(np.searchsorted(cumulative, u, side="right"), len(lengths) - 1)
         return np.minimum(intervals[k, 0] + (u - (cumulative[k] - lengths[k])), intervals[k, 1])
 
-    def _sample(self, vasculature: Vasculature, role: str, rng, pathfinder: Pathfinder | None) -> VesselSample:
+    def _sample(
+        self, vasculature: Vasculature, role: str, rng, pathfinder: Pathfinder | None
+    ) -> VesselSample:
         finder = _finder(vasculature, pathfinder)
         vessel, _ = self._role(role)
         arc = float(self.sample_arcs(vasculature, role, rng, 1, finder)[0])
@@ -209,11 +217,15 @@ class Task:
             finder=finder,
         )
 
-    def sample_start(self, vasculature: Vasculature, rng, pathfinder: Pathfinder | None = None) -> VesselSample:
+    def sample_start(
+        self, vasculature: Vasculature, rng, pathfinder: Pathfinder | None = None
+    ) -> VesselSample:
         """A start point drawn uniformly in arc length over the start vessel's sampling set."""
         return self._sample(vasculature, "start", rng, pathfinder)
 
-    def sample_target(self, vasculature: Vasculature, rng, pathfinder: Pathfinder | None = None) -> VesselSample:
+    def sample_target(
+        self, vasculature: Vasculature, rng, pathfinder: Pathfinder | None = None
+    ) -> VesselSample:
         """A target point drawn uniformly in arc length over the target vessel's sampling set."""
         return self._sample(vasculature, "target", rng, pathfinder)
 

@@ -25,7 +25,7 @@ from envs.anatomy.mesh_walls import (
     reference_signed_distance,
 )
 from envs.anatomy.sdf import build_sdf_field
-from envs.anatomy.vasculature import Vasculature, VasculatureError
+from envs.anatomy.vasculature import Vasculature, VasculatureError, Vessel
 from tests.kernels.test_sdf import carotid_y
 
 DATA = Path(__file__).resolve().parent / "data"
@@ -153,6 +153,15 @@ def test_open_outlets_are_capped_and_the_field_is_positive_past_them(patient, lu
         before = mesh_signed_distance(lumen, (end - 3.0 * outward)[None], device=DEVICE)[0]
         assert beyond > 1.0, f"{vessel.name}: {beyond:.2f} mm 3 mm beyond its outlet (expected outside)"
         assert before < 0.0, f"{vessel.name}: {before:.2f} mm 3 mm before its outlet (expected inside)"
+        # Through the outlet the field is continuous (1-Lipschitz) and turns positive at the cap, about
+        # 1 mm past the terminal point. An open rim instead jumps from -R to +R at the opening.
+        step = 0.05
+        line = end + np.arange(-3.0, 3.0 + step / 2, step)[:, None] * outward
+        along = mesh_signed_distance(lumen, line, device=DEVICE)
+        jump = float(np.abs(np.diff(along)).max())
+        assert jump <= 1.01 * step + 1e-4, f"{vessel.name}: the field jumps by {jump:.3f} mm across the outlet"
+        crossing = -3.0 + step * int(np.argmax(along > 0.0))
+        assert 0.0 < crossing < 2.0, f"{vessel.name}: the wall is {crossing:.2f} mm past the terminal point"
 
 
 def test_cap_winds_like_the_surface():
@@ -165,30 +174,40 @@ def test_cap_winds_like_the_surface():
     assert closed.volume == pytest.approx(8.0)
 
 
-def test_devices_pushed_into_an_outlet_stop_there(patient):
+def open_tube(tmp_path: Path) -> Vasculature:
+    """A straight vessel, 60 mm long, radius 3 mm, open at both ends; centerline radii 2.4 mm, 1 mm short."""
+    tube = trimesh.creation.cylinder(radius=3.0, height=60.0, sections=48)
+    tube.apply_translation([0.0, 0.0, 30.0])
+    side = np.abs(tube.face_normals[:, 2]) < 0.5
+    path = write_mesh(tmp_path / "tube.stl", tube.vertices, tube.faces[side])
+    z = np.linspace(1.0, 59.0, 59)
+    points = np.stack([0.0 * z, 0.0 * z, z], axis=1)
+    vessel = Vessel("right_common_carotid", points, np.full(len(z), 2.4))
+    return Vasculature("tube", {vessel.name: vessel}, source="open tube", wall_mesh=path)
+
+
+def test_devices_pushed_into_an_outlet_stop_there(tmp_path):
     import torch
 
     from envs.simulation import BatchSimulator, EpisodeStart
 
-    sim = BatchSimulator([patient], num_envs=1, device="cpu", scale_range=(0.7, 1.3))
-    route = np.concatenate(
-        [patient.vessels["right_common_carotid"].points_mm, patient.vessels["right_internal_carotid"].points_mm[1:]]
-    )
-    start = EpisodeStart(0, 1.0, 1.0, route, catheter_inserted_mm=20.0, wire_inserted_mm=40.0)
-    sim.reset(np.array([0]), [start], None)
-    end = route[-1]
-    outward = (route[-1] - route[-2]) / np.linalg.norm(route[-1] - route[-2])
-    # Push the wire 60 mm further in 1.5 s: it would leave the 80 mm route by about 20 mm.
+    tube = open_tube(tmp_path)
+    assert load_lumen_mesh(tube).num_caps == 2
+    sim = BatchSimulator([tube], num_envs=1, device="cpu")
+    route = tube.vessels["right_common_carotid"].points_mm
+    sim.reset(np.array([0]), [EpisodeStart(0, 1.0, 1.0, route, catheter_inserted_mm=10.0, wire_inserted_mm=30.0)], None)
+    # Feed the wire 80 mm in 2 s: its tip would end 50 mm past the outlet at z = 60 mm.
     push = torch.tensor([[0.0, 40.0]], dtype=torch.float64)
-    deepest = -np.inf
-    for _ in range(15):
+    deepest, highest = -np.inf, -np.inf
+    for _ in range(20):
         sim.step(push, torch.zeros(1, 2, dtype=torch.float64), 0.1)
         deepest = max(deepest, float(sim.wall_penetration_mm()[0]))
-    tip = sim.wire_tip().numpy()[0]
-    past = float((tip - end) @ outward)
+        highest = max(highest, float(sim.x[0, :, 2].max()))
     assert int(sim.fault[0]) == 0, "solver fault"
-    assert past < 1.5, f"wire tip {past:.2f} mm past the ICA outlet's terminal point (cap at about 1 mm)"
-    assert deepest < 0.5, f"nodes penetrated the mesh wall by up to {deepest:.2f} mm"
+    assert float(sim.inserted[0, 1]) > 100.0, "the wire was not fed"
+    assert float(sim.wire_tip()[0, 2]) > 55.0, "the tip never reached the outlet: the test would prove nothing"
+    assert highest <= 60.0, f"a node reached z = {highest:.2f} mm, past the capped outlet at z = 60 mm"
+    assert deepest < 0.25, f"nodes penetrated the wall by up to {deepest:.3f} mm"
 
 
 # --------------------------------------------------------------------------- bad input
