@@ -10,7 +10,8 @@ measures this against a narrow-band grid sampled trilinearly, and says why the d
 Reading. STL, OBJ and PLY go through trimesh (https://trimesh.org), VTP through VTK's
 `vtkXMLPolyDataReader` (the optional `vtk` package). Any failure, and any mesh that is empty,
 non-finite or not made of triangles, is a `VasculatureError` that names the file, what is wrong
-and what is valid. Reading never writes anything.
+and what is valid. Reading never writes anything. Faces wound against their neighbours are
+turned (`trimesh.repair.fix_winding`), and a surface wound inwards is flipped.
 
 Open outlets. Segmented lumens are usually open where the vessels were cut. An open boundary
 would let a device leave the lumen: across the hole the field changes sign with no wall between.
@@ -217,6 +218,10 @@ def load_lumen_mesh(vasculature: Vasculature) -> LumenMesh:
 def _build_lumen_mesh(vasculature: Vasculature) -> LumenMesh:
     path = vasculature.wall_mesh
     vertices, faces = read_mesh_file(path)
+    surface = trimesh.Trimesh(vertices, faces, process=False)
+    if not surface.is_winding_consistent:  # a flipped face would make its edges look open
+        trimesh.repair.fix_winding(surface)
+        faces = np.asarray(surface.faces, dtype=np.int64)
     vertices, faces, caps = cap_open_outlets(vertices, faces, str(path))
     mesh = trimesh.Trimesh(vertices, faces, process=False)
     if mesh.volume < 0.0:  # inward wound: the winding number would call the lumen outside

@@ -288,6 +288,19 @@ def test_formats_read_alike(tmp_path, lumen):
     assert len(reference) > 0
 
 
+def test_inconsistent_and_inward_winding_is_repaired(tmp_path, patient, lumen):
+    raw_vertices, raw_faces = read_mesh_file(patient.wall_mesh)
+    flipped = raw_faces[:, ::-1].copy()  # wound inwards
+    flipped[::7] = flipped[::7, ::-1]  # and every 7th face against its neighbours
+    path = write_mesh(tmp_path / "flipped.ply", raw_vertices, flipped)
+    repaired = load_lumen_mesh(with_mesh(patient, path))
+    assert repaired.num_caps == 3
+    points = near_wall_points(lumen, 300, 2.0, seed=5)
+    expected = mesh_signed_distance(lumen, points, device=DEVICE)
+    got = mesh_signed_distance(repaired, points, device=DEVICE)
+    assert np.abs(got - expected).max() < 1e-4, f"repaired mesh differs by {np.abs(got - expected).max():.2e} mm"
+
+
 def test_scaled_copy_of_a_mesh_patient_is_refused_and_bounds_cover_the_mesh(patient, lumen):
     with pytest.raises(VasculatureError, match="cannot scale the wall mesh"):
         patient.scaled(1.1, 0.9)
