@@ -9,6 +9,7 @@ of the kernel: trimesh's point-triangle distance with a solid-angle winding-numb
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -233,9 +234,15 @@ def test_centerline_past_an_outlet_is_named(tmp_path, patient, lumen):
     ica = patient.vessels["right_internal_carotid"]
     keep = ~np.any(((mesh.vertices - ica.points_mm[-10]) @ (ica.points_mm[-1] - ica.points_mm[-2]) > 0)[mesh.faces], 1)
     path = write_mesh(tmp_path / "short.ply", mesh.vertices, mesh.faces[keep])
-    with pytest.raises(VasculatureError, match=r"'right_internal_carotid'.*runs on past an outlet"):
+    with pytest.raises(VasculatureError, match=r"'right_internal_carotid'.*runs on past an outlet") as info:
         load_lumen_mesh(with_mesh(patient, path))
-    assert ENCLOSURE_TOLERANCE_MM < 1.0
+    # The cut lies at the 10th point from the end, 9 mm before it (points 1 mm apart); the first sample
+    # more than ENCLOSURE_TOLERANCE_MM past the ragged cap is at most a voxel (0.7 mm) either side.
+    arc, length = (float(x) for x in re.search(r"arc ([\d.]+) mm of ([\d.]+) mm", str(info.value)).groups())
+    gap = float(np.linalg.norm(np.diff(ica.points_mm[-10:], axis=0), axis=1).sum())
+    assert abs(length - arc - gap) < 0.7 + ENCLOSURE_TOLERANCE_MM, (
+        f"arc {arc} of {length} mm, cut {gap:.1f} mm from the end"
+    )
 
 
 def test_corrupt_file_names_the_file(tmp_path, patient):
@@ -257,7 +264,6 @@ def test_unsupported_suffix_and_empty_mesh(tmp_path):
 
 
 def test_formats_read_alike(tmp_path, lumen):
-    reference, _ = read_mesh_file(DATA / "carotid_open.ply")
     for suffix in (".stl", ".obj"):
         vertices, faces = read_mesh_file(write_mesh(tmp_path / f"lumen{suffix}", lumen.vertices, lumen.faces))
         assert len(faces) == len(lumen.faces) and np.allclose(
@@ -285,7 +291,6 @@ def test_formats_read_alike(tmp_path, lumen):
     assert writer.Write() == 1
     vertices, faces = read_mesh_file(tmp_path / "lumen.vtp")
     assert len(faces) == len(lumen.faces) and np.allclose(vertices[faces], lumen.vertices[lumen.faces], atol=1e-9)
-    assert len(reference) > 0
 
 
 def test_inconsistent_and_inward_winding_is_repaired(tmp_path, patient, lumen):
