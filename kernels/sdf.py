@@ -52,6 +52,13 @@ Each list names its blend pairs (two slots and a radius). After the candidate lo
 evaluates each pair's rolling-ball term from the two groups' nearest segments and takes the normal of
 the winning term: the nearest ball's, or the direction to the rim point.
 
+Mesh patients. A patient whose `Vasculature.wall_mesh` names a lumen mesh has no segments; its
+`patient_mesh` entry is the id of a `wp.Mesh` of the closed, outward-wound surface that
+`envs.anatomy.mesh_walls` makes, and `sdf_eval` hands its queries to `mesh_sdf_eval` (nearest
+point from the BVH, winding-number sign, exact scaled distance within `mesh_exact_band_mm`). The
+analytic patients of the same batch take the same code path as before, bit for bit. Why direct
+mesh queries rather than a grid of their values: BENCHMARKS.md, "Mesh walls".
+
 Design choices (analytic field rather than a baked `wp.Volume`, rolling ball rather than a smooth
 min): docs/design.md. Units are millimetres. Coordinates are in the patient frame (+z cranial,
 +x patient-left, -y anterior), scaled about its origin as `Vasculature.scaled` does.
@@ -109,8 +116,11 @@ class SdfField:
     list_pair_start: wp.array(dtype=wp.int32)
     pair_slots: wp.array(dtype=wp.int32)
     pair_blend_mm: wp.array(dtype=wp.float32)
+    patient_mesh: wp.array(dtype=wp.uint64)
     cell_mm: wp.float32
     band_mm: wp.float32
+    mesh_max_dist_mm: wp.float32
+    mesh_exact_band_mm: wp.float32
     log_aspect_min: wp.float32
     aspect_bins_per_log: wp.float32
     num_aspect_bins: wp.int32
@@ -320,6 +330,100 @@ def _fillet_rim_point(
 
 
 @wp.func
+def closest_point_on_triangle(p: wp.vec3, a: wp.vec3, b: wp.vec3, c: wp.vec3) -> wp.vec3:
+    """The point of triangle abc nearest p, by its Voronoi regions (Ericson 2005, "Real-Time
+    Collision Detection", section 5.1.5)."""
+    ab = b - a
+    ac = c - a
+    ap = p - a
+    d1 = wp.dot(ab, ap)
+    d2 = wp.dot(ac, ap)
+    if d1 <= 0.0 and d2 <= 0.0:
+        return a
+    bp = p - b
+    d3 = wp.dot(ab, bp)
+    d4 = wp.dot(ac, bp)
+    if d3 >= 0.0 and d4 <= d3:
+        return b
+    vc = d1 * d4 - d3 * d2
+    if vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:
+        return a + ab * (d1 / (d1 - d3))
+    cp = p - c
+    d5 = wp.dot(ab, cp)
+    d6 = wp.dot(ac, cp)
+    if d6 >= 0.0 and d5 <= d6:
+        return c
+    vb = d5 * d2 - d1 * d6
+    if vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0:
+        return a + ac * (d2 / (d2 - d6))
+    va = d3 * d6 - d5 * d4
+    if va <= 0.0 and d4 - d3 >= 0.0 and d5 - d6 >= 0.0:
+        return b + (c - b) * ((d4 - d3) / ((d4 - d3) + (d5 - d6)))
+    denom = 1.0 / (va + vb + vc)
+    return a + ab * (vb * denom) + ac * (vc * denom)
+
+
+@wp.func
+def mesh_sdf_eval(field: SdfField, mesh: wp.uint64, scale_w: float, scale_h: float, p: wp.vec3) -> wp.vec4:
+    """`sdf_eval` for a patient whose wall is a triangle mesh (unscaled mm, outward wound).
+
+    The nearest point comes from the mesh's BVH (`wp.mesh_query_point_sign_winding_number`); the
+    sign from the generalised winding number (Jacobson et al. 2013, "Robust inside-outside
+    segmentation using generalized winding numbers", ACM TOG 32(4)), which stays right near
+    small defects and open ends.
+
+    Scaling by S = diag(w, w, h), q = S^-1 p, foot f of q on the unscaled mesh. For w = h the
+    distance is w times the unscaled one, exactly. Otherwise S f is a point of the scaled wall,
+    so r = |p - S f| bounds the scaled distance. Within `mesh_exact_band_mm` of the wall (r at
+    most that) the scaled distance is computed exactly: every triangle whose box meets the
+    unscaled box q +- (r/w, r/w, r/h), which holds the scaled ball of radius r, is scaled and
+    its nearest point found (`closest_point_on_triangle`). Beyond the band, the first-order
+    value d0 / |S^-1 g| with normal normalize(S^-1 g) (g the unit gradient at q; exact for a
+    plane) is used: there only the sign and a rough depth matter.
+    """
+    inv = wp.vec3(1.0 / scale_w, 1.0 / scale_w, 1.0 / scale_h)
+    scale = wp.vec3(scale_w, scale_w, scale_h)
+    q = wp.cw_mul(p, inv)
+    hit = wp.mesh_query_point_sign_winding_number(mesh, q, field.mesh_max_dist_mm, 2.0, 0.5)
+    if not hit.result:
+        return wp.vec4(0.0, 0.0, 0.0, field.band_mm)
+    foot = wp.mesh_eval_position(mesh, hit.face, hit.u, hit.v)
+    delta = q - foot
+    length = wp.length(delta)
+    gradient = wp.mesh_eval_face_normal(mesh, hit.face)
+    if length > 1.0e-6:
+        gradient = delta * (hit.sign / length)
+    scaled_gradient = wp.cw_mul(gradient, inv)
+    stretch = wp.length(scaled_gradient)
+    normal = scaled_gradient / stretch
+    distance = hit.sign * length / stretch
+    reach = wp.length(p - wp.cw_mul(foot, scale))
+    if scale_w != scale_h and reach <= field.mesh_exact_band_mm:
+        box = wp.cw_mul(wp.vec3(reach, reach, reach), inv)
+        query = wp.mesh_query_aabb(mesh, q - box, q + box)
+        face = wp.int32(0)
+        best = reach
+        best_point = wp.cw_mul(foot, scale)
+        best_face = hit.face
+        while wp.mesh_query_aabb_next(query, face):
+            a = wp.cw_mul(wp.mesh_get_point(mesh, face * 3 + 0), scale)
+            b = wp.cw_mul(wp.mesh_get_point(mesh, face * 3 + 1), scale)
+            c = wp.cw_mul(wp.mesh_get_point(mesh, face * 3 + 2), scale)
+            point = closest_point_on_triangle(p, a, b, c)
+            gap = wp.length(p - point)
+            if gap < best:
+                best = gap
+                best_point = point
+                best_face = face
+        distance = hit.sign * best
+        if best > 1.0e-6:
+            normal = (p - best_point) * (hit.sign / best)
+        else:
+            normal = wp.normalize(wp.cw_mul(wp.mesh_eval_face_normal(mesh, best_face), inv))
+    return wp.vec4(normal[0], normal[1], normal[2], wp.min(distance, field.band_mm))
+
+
+@wp.func
 def sdf_eval(field: SdfField, patient: int, scale_w: float, scale_h: float, p: wp.vec3) -> wp.vec4:
     """Signed distance (w) in mm and outward unit normal (xyz) at p, for one patient and scale.
 
@@ -327,8 +431,12 @@ def sdf_eval(field: SdfField, patient: int, scale_w: float, scale_h: float, p: w
     The scales must lie in the ranges the field was built for; kernels assume that
     (`SignedDistanceField.check_scales` validates them at the boundary). The distance is negative
     inside the lumen and clamped to +band_mm beyond the band. The normal is (0, 0, 0) only where
-    no segment lies within the band.
+    no segment lies within the band. Patients with a wall mesh (`patient_mesh` non-zero) are
+    served by `mesh_sdf_eval`.
     """
+    mesh = field.patient_mesh[patient]
+    if mesh != wp.uint64(0):
+        return mesh_sdf_eval(field, mesh, scale_w, scale_h, p)
     scale = wp.vec3(scale_w, scale_w, scale_h)
     q = wp.vec3(p[0] / scale_w, p[1] / scale_w, p[2] / scale_h)
     list_index = _candidate_list(field, patient, scale_h / scale_w, q)
@@ -508,6 +616,13 @@ class SdfFieldData:
     `list_items[list_start[l]:list_start[l + 1]]`, each `segment << SLOT_BITS | slot`. Pairs are
     `list_pair_start[l]:list_pair_start[l + 1]` into `pair_slots` (`slot_a | slot_b << SLOT_BITS`)
     and `pair_blend_mm` (blend width, unscaled mm).
+    Mesh patients: `patient_mesh_vertices[i]` (V, 3) float mm and `patient_mesh_faces[i]` (F, 3)
+    int, a closed, outward-wound lumen surface (`envs.anatomy.mesh_walls`), or None for an
+    analytic patient; an empty tuple means every patient is analytic. A mesh patient owns no
+    segments and a 1 x 1 x 1 block table of -1. `mesh_max_dist_mm` bounds the BVH search: it
+    must exceed the deepest point of any lumen (its largest inscribed radius) plus the band.
+    Within `mesh_exact_band_mm` (scaled mm) of a mesh wall the scaled distance is exact, beyond
+    it first order (`mesh_sdf_eval`).
     """
 
     segment_start: np.ndarray
@@ -527,6 +642,16 @@ class SdfFieldData:
     height_range: tuple[float, float]
     num_aspect_bins: int
     patient_names: tuple[str, ...]
+    patient_mesh_vertices: tuple = ()
+    patient_mesh_faces: tuple = ()
+    mesh_max_dist_mm: float = 1.0e4
+    mesh_exact_band_mm: float = 3.0
+
+    def mesh_of(self, patient: int) -> tuple[np.ndarray, np.ndarray] | None:
+        """(vertices, faces) of a mesh patient, None for an analytic one."""
+        if not self.patient_mesh_vertices or self.patient_mesh_vertices[patient] is None:
+            return None
+        return self.patient_mesh_vertices[patient], self.patient_mesh_faces[patient]
 
     @property
     def aspect_range(self) -> tuple[float, float]:
@@ -543,8 +668,34 @@ class SdfFieldData:
         num_patients = len(self.patient_names)
         _expect_shape("segment_start", self.segment_start, (num_segments, 4))
         _expect_shape("segment_end", self.segment_end, (num_segments, 4))
-        if num_segments == 0 or num_patients == 0:
-            raise ValueError(f"SDF field needs segments and patients; got {num_segments} and {num_patients}")
+        if num_patients == 0:
+            raise ValueError("SDF field needs at least one patient")
+        if self.patient_mesh_vertices or self.patient_mesh_faces:
+            for name in ("patient_mesh_vertices", "patient_mesh_faces"):
+                if len(getattr(self, name)) != num_patients:
+                    raise ValueError(f"{name} has {len(getattr(self, name))} entries for {num_patients} patients")
+            for i, (vertices, faces) in enumerate(
+                zip(self.patient_mesh_vertices, self.patient_mesh_faces, strict=True)
+            ):
+                if (vertices is None) != (faces is None):
+                    raise ValueError(f"patient {i}: mesh vertices and faces must both be set or both None")
+                if vertices is None:
+                    continue
+                if vertices.ndim != 2 or vertices.shape[1] != 3 or len(vertices) < 4:
+                    raise ValueError(f"patient {i}: mesh vertices have shape {vertices.shape}, expected (V >= 4, 3)")
+                if not np.all(np.isfinite(vertices)):
+                    raise ValueError(f"patient {i}: mesh vertices must be finite")
+                if faces.ndim != 2 or faces.shape[1] != 3 or len(faces) < 4:
+                    raise ValueError(f"patient {i}: mesh faces have shape {faces.shape}, expected (F >= 4, 3)")
+                if faces.min() < 0 or faces.max() >= len(vertices):
+                    raise ValueError(f"patient {i}: mesh faces index vertices outside [0, {len(vertices)})")
+        num_analytic = sum(self.mesh_of(i) is None for i in range(num_patients))
+        if num_analytic and num_segments == 0:
+            raise ValueError(f"SDF field has {num_analytic} analytic patients but no segments")
+        if not (self.mesh_max_dist_mm > self.band_mm and math.isfinite(self.mesh_max_dist_mm)):
+            raise ValueError(f"mesh_max_dist_mm {self.mesh_max_dist_mm!r} must be finite and > band_mm")
+        if not (0.0 <= self.mesh_exact_band_mm <= 50.0):
+            raise ValueError(f"mesh_exact_band_mm {self.mesh_exact_band_mm!r} must be in [0, 50] mm")
         if num_segments > MAX_SEGMENTS:
             raise ValueError(f"{num_segments} segments exceed the {MAX_SEGMENTS} a list item can index")
         for name in ("segment_start", "segment_end"):
@@ -627,8 +778,25 @@ class SignedDistanceField:
             field.list_pair_start = wp.array(data.list_pair_start.astype(np.int32), dtype=wp.int32)
             field.pair_slots = wp.array(data.pair_slots.astype(np.int32), dtype=wp.int32)
             field.pair_blend_mm = wp.array(data.pair_blend_mm.astype(np.float32), dtype=wp.float32)
+            # The BVHs must outlive the field: `field.patient_mesh` holds only their ids.
+            self._meshes: list[wp.Mesh | None] = []
+            for i in range(self.num_patients):
+                mesh = data.mesh_of(i)
+                self._meshes.append(
+                    None
+                    if mesh is None
+                    else wp.Mesh(
+                        points=wp.array(mesh[0].astype(np.float32), dtype=wp.vec3),
+                        indices=wp.array(mesh[1].astype(np.int32).reshape(-1), dtype=wp.int32),
+                    )
+                )
+            field.patient_mesh = wp.array(
+                np.array([0 if m is None else m.id for m in self._meshes], dtype=np.uint64), dtype=wp.uint64
+            )
         field.cell_mm = float(data.cell_mm)
         field.band_mm = float(data.band_mm)
+        field.mesh_max_dist_mm = float(data.mesh_max_dist_mm)
+        field.mesh_exact_band_mm = float(data.mesh_exact_band_mm)
         field.log_aspect_min = math.log(low)
         field.aspect_bins_per_log = data.num_aspect_bins / math.log(high / low) if high > low else 0.0
         field.num_aspect_bins = data.num_aspect_bins
