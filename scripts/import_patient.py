@@ -44,6 +44,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from envs.anatomy.loaders import Curve, load_label_map, load_vasculature, read_curves
+from envs.anatomy.mesh_walls import check_wall_mesh
 from envs.anatomy.vasculature import VESSEL_NAMES, Vasculature, VasculatureError, is_extra_vessel
 
 #: A mesh check: raises VasculatureError when the mesh is not the lumen of this vasculature.
@@ -207,6 +208,7 @@ def main(argv: list[str] | None = None, check_mesh: MeshCheck | None = None) -> 
     parser.add_argument("--root", help="root vessel when there is no right_common_femoral")
     parser.add_argument("--figure", type=Path, help="tree drawing (default: <out stem>.tree.png beside --out)")
     args = parser.parse_args(argv)
+    check_mesh = check_mesh or check_wall_mesh
     figure = args.figure or args.out.with_name(f"{args.out.stem}.tree.png")
     try:
         curves, _ = read_curves(args.source)

@@ -36,6 +36,7 @@ tilts from z.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -213,6 +214,13 @@ def load_lumen_mesh(vasculature: Vasculature) -> LumenMesh:
     if vasculature.wall_mesh is None:
         raise ValueError(f"{vasculature.source}: vasculature {vasculature.name!r} has no wall_mesh")
     return derived("wall_mesh", vasculature, (), lambda: _build_lumen_mesh(vasculature))
+
+
+def check_wall_mesh(mesh_path: str | Path, vasculature: Vasculature) -> None:
+    """Raise `VasculatureError` unless `mesh_path` is a readable lumen mesh enclosing `vasculature`'s
+    centerlines (what `scripts/import_patient.py --mesh` checks before writing anything)."""
+    candidate = dataclasses.replace(vasculature, wall_mesh=Path(mesh_path))
+    _build_lumen_mesh(candidate)
 
 
 def _build_lumen_mesh(vasculature: Vasculature) -> LumenMesh:
