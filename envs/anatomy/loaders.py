@@ -205,7 +205,7 @@ def read_curves(
         reject("coordinate_system", coordinate_system, "markups declare their coordinateSystem")
         reject("units", units, "markups declare their coordinateUnits")
         if kind == "folder":
-            files = sorted(p for p in path.iterdir() if p.name.lower().endswith(".mrk.json"))
+            files = sorted((p for p in path.iterdir() if p.name.lower().endswith(".mrk.json")), key=_natural_key)
             if not files:
                 present = sorted(p.name for p in path.iterdir())[:8]
                 raise VasculatureError(
@@ -451,6 +451,11 @@ def check_plausible_units(curves: Sequence[Curve], source: str) -> None:
             f"{source}: the largest lumen radius is {largest:.3g} mm ({biggest.where}); arteries are at "
             f"most {MAX_RADIUS_MM:g} mm, so the curves look like um declared as mm: set coordinateUnits or units"
         )
+
+
+def _natural_key(path: Path) -> list:
+    """Sort key that orders "curve (2)" before "curve (10)", as a person reads Slicer's numbering."""
+    return [int(part) if part.isdigit() else part.lower() for part in re.split(r"(\d+)", path.name)]
 
 
 def _read_json(path: Path):

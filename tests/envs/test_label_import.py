@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 import yaml
 
-from envs.anatomy.loaders import load_vasculature
+from envs.anatomy.loaders import load_vasculature, read_curves
 from envs.anatomy.pathfinder import Pathfinder, cycle_junctions
 from envs.anatomy.patients import list_patients, load_patient
 from envs.anatomy.vasculature import Vasculature, VasculatureError, Vessel
@@ -300,3 +300,10 @@ def test_extra_vessels_and_the_loop_are_walls(imported):
     end = imported.vessels[junction["vessel"]].points_mm[-1]
     for name in junction["touches"]:
         assert float(vessel_distance_np(imported.vessels[name], end[None])[0]) < 0.0, name
+
+
+def test_a_folder_reads_in_slicers_numbering_order():
+    labels = [curve.label for curve in read_curves(EXPORT)[0]]
+    numbered = [label for label in labels if label.startswith("Centerline curve (")]
+    numbers = [int(label.split("(")[1].rstrip(")")) for label in numbered]
+    assert numbers == sorted(numbers) and len(numbers) > 10, labels

@@ -314,7 +314,7 @@ def test_duplicate_across_files_of_a_folder(tmp_path, tree):
     write_markups(tmp_path / "LVA.mrk.json", [curve_markup("LVA", vessel.points_mm, vessel.radii_mm)])
     with pytest.raises(
         VasculatureError,
-        match=r"duplicated vessel 'left_vertebral': in .*LVA.mrk.json.*left_vertebral.mrk.json",
+        match=r"duplicated vessel 'left_vertebral': in (?=.*LVA\.mrk\.json)(?=.*left_vertebral\.mrk\.json)",
     ):
         load_vasculature(tmp_path)
 
