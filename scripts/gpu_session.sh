@@ -15,6 +15,9 @@
 #   bash scripts/gpu_session.sh sac_speed    # SAC updates: replay on host vs GPU, eager vs compiled (~6 min)
 #   bash scripts/gpu_session.sh sac_a1       # SAC updates with replay on host / GPU, then single-task SAC on A1 (one 10-min call)
 #   bash scripts/gpu_session.sh gpu_short    # the paper's protocol, short profile (one 10-min call)
+#   bash scripts/gpu_session.sh gpu_short algo.agent.compile=true algo.agent.compile_mode=reduce-overhead
+#                                            # the same with compiled updates (CUDA graphs)
+#   bash scripts/gpu_session.sh mesh_walls   # mesh-wall queries next to the analytic field, and a simulator step (~2 min)
 #   bash scripts/gpu_session.sh sim_peak     # simulator only, sequential vs parallel paths to 65536 envs (~3 min)
 #
 # Every stage writes JSON / CSV / logs under $OUT (the device tool brings that folder back).
@@ -52,7 +55,7 @@ sim_paths() {  # the simulator's three solver paths at 1, 4096 and 16384 environ
 }
 trap 'tar czf "$OUT/warp_cuda_cache.tgz" .warp_cuda_cache 2>/dev/null' EXIT
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | tee "$OUT/gpu.txt"
-stage=${1:?stage: probe | bench | profile | core | mini | bench_tdmpc2 | bench_compile | compile_probe | sac_speed | sac_a1 | gpu_short | sim_peak}
+stage=${1:?stage: probe | bench | profile | core | mini | bench_tdmpc2 | bench_compile | compile_probe | sac_speed | sac_a1 | gpu_short | mesh_walls | sim_peak}
 shift
 case "$stage" in
   probe)
@@ -146,6 +149,11 @@ case "$stage" in
     timeout 45 python3 scripts/profile_sim.py --device cuda:0 --num-envs 4096 --steps 3 \
       --json "$OUT/profile_sim_cuda.json" 2>&1 | grep -v "^Module\|^Warp\|^   [\"/]\|warn\|USDT"
     ;;
+  mesh_walls)  # what a lumen-mesh wall costs on CUDA: query ns per node, accuracy, a simulator step
+    timeout 240 python3 scripts/bench_sdf.py --device cuda:0 --mesh tests/envs/data/carotid_open.json \
+      --num-envs 4096 --num-points 280 --repeats 10 --sim-steps 5 --grid-voxels 0.5 2>&1 | quiet \
+      | tee "$OUT/bench_sdf_mesh_cuda.txt"
+    ;;
   sim_peak)  # the least device time that still answers "how many env-steps/s at full occupancy"
     timeout 200 python3 scripts/bench_sim.py --device cuda:0 --num-envs 4096 16384 65536 --steps 8 \
       --paths sequential parallel --json "$OUT/bench_sim_peak_cuda.json" 2>&1 | quiet
@@ -168,7 +176,7 @@ case "$stage" in
     cp /tmp/weights/multi_task_*.pt "$OUT"/ 2>/dev/null
     ;;
   *)
-    echo "unknown stage '$stage'; valid: probe, bench, profile, core, mini, bench_tdmpc2, bench_compile, compile_probe, sac_speed, sac_a1, gpu_short, sim_peak" >&2
+    echo "unknown stage '$stage'; valid: probe, bench, profile, core, mini, bench_tdmpc2, bench_compile, compile_probe, sac_speed, sac_a1, gpu_short, mesh_walls, sim_peak" >&2
     exit 2
     ;;
 esac
