@@ -170,16 +170,19 @@ def _run_episodes(env, policy, num_episodes, seed, record_keys):
 GROUPINGS = ("task", "patient")
 
 
+def task_order(names) -> list[str]:
+    """Task names in report order: the shipped tasks in TASK_NAMES order, then others as they come."""
+    names = list(dict.fromkeys(names))
+    return [t for t in TASK_NAMES if t in names] + [t for t in names if t not in TASK_NAMES]
+
+
 def group_records(records: list[dict], by: str = "task") -> dict[str, list[dict]]:
     """{"all": every record, group: its records, ...}: the shipped tasks in TASK_NAMES order, then
     other tasks in order of appearance; patients sorted."""
     if by not in GROUPINGS:
         raise ValueError(f"by = {by!r} is invalid; must be one of {GROUPINGS}")
-    seen = list(dict.fromkeys(r[by] for r in records))
-    if by == "task":
-        names = [t for t in TASK_NAMES if t in seen] + [t for t in seen if t not in TASK_NAMES]
-    else:
-        names = sorted(seen)
+    seen = [r[by] for r in records]
+    names = task_order(seen) if by == "task" else sorted(set(seen))
     groups = {"all": list(records), **{name: [] for name in names}}
     for record in records:
         groups[record[by]].append(record)

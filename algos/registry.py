@@ -47,23 +47,22 @@ def checkpoint_task_names(payload: dict[str, Any]) -> tuple[str, ...]:
     Checkpoints written before tasks were indexed by their position in the run's task list (they
     have no `task_space` in their env config) indexed every run by the five shipped tasks.
     """
-    from envs.config import EnvConfig
-    from envs.tasks import TASK_NAMES
+    from envs.tasks import TASK_NAMES, resolve_tasks
 
     env = payload.get("env_config") or {}
     if "task_space" not in env:
         return tuple(TASK_NAMES)
-    return EnvConfig.from_dict(env).task_names
+    if env["task_space"] is not None:
+        return tuple(env["task_space"])
+    return tuple(t.name for t in resolve_tasks(env["tasks"]))
 
 
 def checkpoint_env_config(payload: dict[str, Any], **changes):
     """The checkpoint's environment settings (with `changes`), its "task_index" in the agent's indices."""
-    from dataclasses import replace
-
     from envs.config import EnvConfig
 
-    env = {k: v for k, v in (payload.get("env_config") or {}).items() if k != "task_space"}
-    return replace(EnvConfig.from_dict(env), **changes, task_space=checkpoint_task_names(payload))
+    env = dict(payload.get("env_config") or {})
+    return EnvConfig.from_dict({**env, **changes, "task_space": checkpoint_task_names(payload)})
 
 
 def agent_from_checkpoint(payload: dict[str, Any], device="cpu") -> Agent:

@@ -521,7 +521,9 @@ def check_same_tasks_and_patients(payload: dict[str, Any], env_config: EnvConfig
     """Refuse, by name, a checkpoint made for other tasks or patients than `env_config`'s."""
     saved_tasks, run_tasks = list(checkpoint_task_names(payload)), list(env_config.task_names)
     if saved_tasks != run_tasks:
-        raise ValueError(f"checkpoint was trained on tasks {saved_tasks}; this run has tasks {run_tasks}")
+        legacy = "task_space" not in (payload.get("env_config") or {})
+        why = " (it predates per-run task indices: its agent indexes all five shipped tasks)" if legacy else ""
+        raise ValueError(f"checkpoint was trained on tasks {saved_tasks}{why}; this run has tasks {run_tasks}")
     saved_patients = list((payload.get("env_config") or {}).get("patients", []))
     if saved_patients != list(env_config.patients):
         raise ValueError(

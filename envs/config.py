@@ -79,8 +79,7 @@ class EnvConfig:
     rod: RodSolverConfig = field(default_factory=RodSolverConfig)
 
     def __post_init__(self) -> None:
-        tasks = (self.tasks,) if isinstance(self.tasks, str | dict) else tuple(self.tasks)
-        object.__setattr__(self, "tasks", tuple(task_spec(task) for task in resolve_tasks(tasks)))
+        object.__setattr__(self, "tasks", tuple(task_spec(task) for task in resolve_tasks(self.tasks)))
         patients = (self.patients,) if isinstance(self.patients, str) else tuple(self.patients)
         if not patients:
             raise ValueError(f"patients must name at least one patient, e.g. one of {', '.join(list_patients())}")
@@ -91,7 +90,10 @@ class EnvConfig:
         object.__setattr__(self, "patients", resolved)
         object.__setattr__(self, "scale_range", tuple(float(s) for s in self.scale_range))
         if self.task_space is not None:
-            object.__setattr__(self, "task_space", tuple(self.task_space))
+            space = (self.task_space,) if isinstance(self.task_space, str) else tuple(self.task_space)
+            if not all(isinstance(t, str) and t for t in space) or len(set(space)) != len(space):
+                raise ValueError(f"task_space {list(space)!r} is invalid; must be distinct task names, or None")
+            object.__setattr__(self, "task_space", space)
             absent = [t.name for t in resolve_tasks(self.tasks) if t.name not in self.task_space]
             if absent:
                 raise ValueError(

@@ -42,7 +42,7 @@ from algos.study.report import run_evaluation, write_report
 from algos.training import compose_config, train
 from envs.anatomy.patients import list_patients, patient_path
 from envs.io_utils import atomic_write_text
-from envs.tasks import TASK_NAMES, resolve_tasks, task_spec
+from envs.tasks import TASK_NAMES, resolve_tasks, task_name, task_spec
 from kernels.checks import is_int, is_number, require_valid
 
 #: Keys the pipeline sets per stage; giving them on the command line is an error.
@@ -194,7 +194,7 @@ class PipelineSettings:
 
     @property
     def task_names(self) -> list[str]:
-        return [t["name"] if isinstance(t, dict) else t for t in self.tasks]
+        return [task_name(t) for t in self.tasks]
 
     def task_override(self, name: str | None = None) -> str:
         """The `task=` override of one task (by name), or of them all."""

@@ -28,7 +28,9 @@ from algos.study.plots import plot_procedure_times, plot_success_by_task
 from algos.study.records import read_records, write_records
 from algos.study.stats import SIGNIFICANCE, paired_tests
 from algos.study.tables import p_values_csv, result_table, summary_csv
+from envs.anatomy.patients import patient_label
 from envs.io_utils import atomic_write_text
+from envs.tasks import task_name
 
 REPORT_FILES = (
     "table.md",
@@ -57,8 +59,8 @@ def _compared(agents: list[str], compare: Sequence[str] | None) -> tuple[str, st
 
 def _notes(meta: dict[str, Any], compared: tuple[str, str] | None, episodes: int) -> list[str]:
     env = meta.get("env_config", {})
-    patients = [Path(p).stem if Path(p).suffix.lower() == ".json" else str(p) for p in env.get("patients", [])]
-    tasks = [t["name"] if isinstance(t, dict) else str(t) for t in env.get("tasks", [])]
+    patients = [patient_label(str(p)) for p in env.get("patients", [])]
+    tasks = [task_name(t) for t in env.get("tasks", [])]
     held_out = list(meta.get("held_out") or [])
     if env.get("episode_schedule") == "balanced":
         drawn = (

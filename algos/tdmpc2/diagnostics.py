@@ -26,7 +26,7 @@ import numpy as np
 import torch
 from tensordict import TensorDictBase
 
-from envs.tasks import TASK_NAMES
+from algos.evaluation import task_order
 
 
 def split_episodes(records: list[dict], transitions: TensorDictBase) -> list[tuple[dict, TensorDictBase]]:
@@ -107,8 +107,7 @@ def summarise_predictions(per_episode: list[tuple[dict, dict[str, np.ndarray]]])
         groups["all"].append((record, predictions))
         groups[record["task"]].append((record, predictions))
     out = {}
-    others = [t for t in groups if t != "all" and t not in TASK_NAMES]
-    for group in ["all", *(t for t in TASK_NAMES if t in groups), *others]:
+    for group in ["all", *task_order(t for t in groups if t != "all")]:
         members = groups[group]
         cat = {key: np.concatenate([p[key] for _, p in members]) for key in members[0][1]}
         exact = [p for r, p in members if r["episode_success"] > 0.5 or p["terminated"][-1] > 0.5]

@@ -250,8 +250,7 @@ def load_vasculature(
     path = Path(path)
     if not path.exists():
         raise VasculatureError(f"{path}: no such file or folder")
-    default_name = re.sub(r"(\.mrk)?\.(json|vtp)$", "", path.name, flags=re.IGNORECASE)
-    label = name if name is not None else default_name
+    label = name if name is not None else _file_stem(path)
     if _file_kind(path) == "json":
         data = _read_json(path)
         if not (isinstance(data, Mapping) and "markups" in data and data.get("format") != FORMAT_NAME):

@@ -50,7 +50,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from envs.anatomy.derived import derived
-from envs.anatomy.vasculature import Vasculature
+from envs.anatomy.vasculature import ATTACH_TOLERANCE_RADII, Vasculature
 
 #: Points per chunk in the numpy snap; bounds its temporary memory to ~ chunk x segments x 8 B x 6.
 _PROJECT_CHUNK = 512
@@ -77,8 +77,6 @@ def cycle_junctions(vasculature: Vasculature) -> list[dict]:
     shortest way round the tree)}; the other vessels at that junction are not listed again,
     since the tree links each of them to a neighbour there.
     """
-    from envs.anatomy.vasculature import ATTACH_TOLERANCE_RADII
-
     finder = Pathfinder.for_vasculature(vasculature)
     found = []
     for i, v in enumerate(finder.vessel_names):

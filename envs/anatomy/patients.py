@@ -129,9 +129,9 @@ def load_patient_spec(spec: str) -> Vasculature:
 
 
 def patient_label(spec: str) -> str:
-    """A short name for tables: the id of a shipped patient, else the patient file's name without .json."""
-    path = patient_path(spec)
-    return spec if path is None else path.stem
+    """A short name for tables: the id of a shipped patient, else the patient file's name without .json
+    (of a spec as `EnvConfig.patients` stores it: an id or a resolved file; the file need not exist)."""
+    return spec if spec in PATIENT_SPECS else Path(spec).stem
 
 
 def generate_patient(patient_id: str) -> Vasculature:

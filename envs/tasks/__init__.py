@@ -12,6 +12,7 @@ from envs.tasks.tasks import (
     resolve_tasks,
     target_reached,
     task_from_spec,
+    task_name,
     task_spec,
 )
 
@@ -27,5 +28,6 @@ __all__ = [
     "resolve_tasks",
     "target_reached",
     "task_from_spec",
+    "task_name",
     "task_spec",
 ]

@@ -362,6 +362,11 @@ def resolve_tasks(specs) -> tuple[Task, ...]:
     return tasks
 
 
+def task_name(spec) -> str:
+    """The name of a task spec (`task_from_spec`'s input, or `task_spec`'s output)."""
+    return str(spec["name"]) if isinstance(spec, Mapping) else str(spec)
+
+
 def task_spec(task: Task):
     """What `task_from_spec` reads back: a shipped task's name, else its mapping (plain data for configs)."""
     if task.name in TASKS and dataclasses.replace(TASKS[task.name], index=task.index) == task:

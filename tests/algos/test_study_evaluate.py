@@ -10,6 +10,7 @@ from pathlib import Path
 
 import pytest
 
+from algos.registry import checkpoint_task_names
 from algos.study.episodes import AgentSource
 from algos.study.records import START_COLUMNS
 from algos.study.report import REPORT_FILES, run_evaluation
@@ -28,6 +29,11 @@ def test_an_agent_sees_its_own_task_indices_and_untrained_tasks_are_refused_by_n
         source.env_config(EnvConfig(tasks=("A2L", "A3R"), patients=("P01",)))
     old_payload = {"algo": "sac", "env_config": {"tasks": ["A3R"], "patients": ["P01"]}}
     legacy = AgentSource("sac", Path("old.pt"), old_payload)
+    # the task names come from the stored config alone: a patient file moved since training does not matter
+    moved = {"algo": "sac", "env_config": {**asdict(trained), "patients": ["gone/p1.json"]}}
+    assert checkpoint_task_names(moved) == ("A1", "A3R")
+    with pytest.raises(ValueError, match=r"task_space \['A1', 'A1'\] is invalid; must be distinct task names"):
+        EnvConfig(tasks=("A1",), task_space=("A1", "A1"))
     # a checkpoint from before per-run task indices used the five shipped tasks' indices
     assert legacy.env_config(EnvConfig(tasks=("A3R",), patients=("P01",))).task_list[0].index == 4
 
