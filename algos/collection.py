@@ -1,9 +1,12 @@
-"""Trajectory datasets from a trained agent (what `scripts/collect.py` runs).
+"""Trajectory datasets from a trained agent or a demonstrator (what `scripts/collect.py` runs).
 
 The paper (Robertshaw et al. 2025, "Training and evaluation") evaluates each single-task SAC
 agent for 250 episodes, records the trajectories, and seeds the replay buffers of the multi-task
 agents with them. Here a checkpoint's agent runs on fixed episodes and the transitions are saved
 with `algos.replay.save_trajectory_dataset` (version, dimensions, the producing config, checksums).
+A demonstrator (`DEMONSTRATORS`: the privileged oracle or scripted controller, `algos.baselines`)
+can record the episodes instead, on the checkpoint's tasks and patients: demonstrations that
+reach the target on every task, where a short single-task run reaches few.
 """
 
 from __future__ import annotations
@@ -11,6 +14,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+from algos.baselines import baseline_policy
 from algos.checkpoint import load_checkpoint
 from algos.evaluation import RandomPolicy, run_episodes, summarise
 from algos.registry import agent_from_checkpoint, checkpoint_env_config
@@ -24,6 +28,9 @@ from algos.replay import (
 from algos.training import make_env
 from envs.thrombonav_env import ACTION_DIM, OBS_DIM
 
+#: Who records the episodes: the checkpoint's own agent, or a privileged controller.
+DEMONSTRATORS = ("agent", "oracle", "scripted")
+
 
 def collect_dataset(
     checkpoint: str | Path,
@@ -34,19 +41,28 @@ def collect_dataset(
     explore: bool = False,
     device: str = "cpu",
     random_actions: bool = False,
+    demonstrator: str = "agent",
 ) -> dict[str, Any]:
-    """Run the checkpoint's agent (or random actions) for `episodes` episodes and write the dataset.
+    """Run the checkpoint's agent (random actions, or a `demonstrator` on the checkpoint's tasks
+    and patients) for `episodes` episodes and write the dataset.
 
     Returns the per-task summary, the per-episode records (`algos.evaluation.run_episodes`), the
     number of transitions written and the dataset path.
     """
+    if demonstrator not in DEMONSTRATORS:
+        raise ValueError(f"demonstrator = {demonstrator!r} is invalid; must be one of {DEMONSTRATORS}")
+    if demonstrator != "agent" and random_actions:
+        raise ValueError(f"give random_actions or demonstrator = {demonstrator!r}, not both")
     if (Path(out) / DATASET_META).exists():
         raise DatasetError(f"{out}: a dataset already exists here; choose another path")
     payload = load_checkpoint(checkpoint)
     agent = agent_from_checkpoint(payload, device)
     env_config = checkpoint_env_config(payload)
     env = make_env(env_config, num_envs, device, seed, agent)
-    policy = RandomPolicy(ACTION_DIM, seed) if random_actions else agent.policy(explore=explore)
+    if demonstrator != "agent":
+        policy = baseline_policy(demonstrator, env.base_env, seed)
+    else:
+        policy = RandomPolicy(ACTION_DIM, seed) if random_actions else agent.policy(explore=explore)
     keys = [k for k in TRANSITION_KEYS if k != SEGMENT_END_KEY] + list(agent.recurrent_keys)
     records, transitions = run_episodes(env, policy, episodes, seed, record_keys=keys)
     config = {
@@ -60,6 +76,7 @@ def collect_dataset(
         "seed": seed,
         "explore": explore,
         "random_actions": random_actions,
+        "demonstrator": demonstrator,
     }
     task_names = env.base_env.task_names
     save_trajectory_dataset(out, transitions, OBS_DIM, ACTION_DIM, len(task_names), _jsonable(config), task_names)

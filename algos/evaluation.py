@@ -21,6 +21,7 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import EnvBase
 
+from envs.outcomes import OUTCOMES
 from envs.tasks import TASK_NAMES
 from envs.thrombonav_env import EPISODE_KEYS
 
@@ -73,6 +74,11 @@ def _summary(records: list[dict[str, float]]) -> dict[str, float]:
     out["trajectory_length_mm"] = float(column("episode_trajectory_length_mm").mean())
     out["steps"] = float(column("episode_steps").mean())
     out["fault_rate"] = float(column("episode_fault").mean())
+    # How the failures ended (envs.outcomes); records written before the classes existed have none.
+    outcome = column("episode_outcome") if all("episode_outcome" in r for r in records) else None
+    for code, name in enumerate(OUTCOMES):
+        if name not in ("success", "fault"):
+            out[f"{name}_rate"] = float((outcome == code).mean()) if outcome is not None else math.nan
     return out
 
 

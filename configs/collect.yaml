@@ -7,6 +7,7 @@ num_envs: 16
 seed: 2024             # episode seed (fixed episodes; not the training seed)
 explore: false         # false: the policy's mean action (as in evaluation); true: sampled actions
 device: cpu
+demonstrator: agent    # agent | oracle | scripted: who records, on the checkpoint's tasks and patients
 hydra:
   run:
     dir: ${out}/.hydra_run

@@ -53,7 +53,7 @@ OBSERVATION_BOUND = 2.0
 RENDER_MODES = ("rgb_array",)
 
 _BOOL_EPISODE_KEYS = ("episode_success", "episode_fault")
-_INT_EPISODE_KEYS = ("episode_steps",)
+_INT_EPISODE_KEYS = ("episode_steps", "episode_outcome", "episode_end_vessel")
 
 
 def _names(value, what: str) -> tuple[str, ...] | None:

@@ -125,6 +125,7 @@ class BatchSimulator:
         self._path_out = [wp.zeros(e, dtype=dt, device=dev) for dt in (wp.int32, wp.float32, wp.float32)]
         self.target_vessel = wp.zeros(e, dtype=wp.int32, device=dev)
         self.target_arc = wp.zeros(e, dtype=wp.float32, device=dev)
+        self.target_vessel_index = wp.to_torch(self.target_vessel)  # (E,) int32 view: global vessel index
         self._tip32 = torch.zeros(e, 3, dtype=torch.float32, device=self.torch_device)
         root_points = [v.vessels[v.root].points_mm for v in self.vasculatures]
         self._access = np.array([p[0] for p in root_points])
@@ -160,6 +161,16 @@ class BatchSimulator:
     def tip_contact_force_n(self) -> torch.Tensor:
         """(E,) largest wall force on the guidewire's distal TIP_FORCE_LENGTH_MM, newtons."""
         return self.contact_force[:, self._tip_force_nodes].amax(dim=1) * KG_MM_S2_TO_N
+
+    def wire_node(self, back_mm: float) -> int:
+        """Index of the guidewire node nearest `back_mm` proximal of its tip."""
+        s = self.model.node_s_np[self.model.device_slice(WIRE)]
+        return self.model.n_cath + int(np.argmin(np.abs(s - (self.model.wire.length_mm - back_mm))))
+
+    def path_query(self, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(global vessel index (E,) int64, path length (E,) float64 mm to the target) of each env's point."""
+        length = self.path_length_mm(points).to(torch.float64)
+        return wp.to_torch(self._path_out[0]).to(torch.int64), length
 
     def path_length_mm(self, points: torch.Tensor) -> torch.Tensor:
         """(E,) centreline path length from each env's point (E, 3) to its target (set at reset)."""

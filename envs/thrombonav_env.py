@@ -51,6 +51,7 @@ from envs.anatomy.pathfinder import Pathfinder
 from envs.anatomy.patients import load_patient_spec, patient_label
 from envs.config import EnvConfig
 from envs.fluoroscopy import CArmView, normalisation_box, normalise
+from envs.outcomes import FOLD_BACK_MM, OutcomeTracker
 from envs.relaxed_starts import RelaxedStarts
 from envs.simulation import BatchSimulator, EpisodeStart
 from envs.tasks.tasks import VesselSample
@@ -69,6 +70,9 @@ EPISODE_KEYS = (
     "episode_peak_tip_force_n",
     "episode_fault",
     "episode_steps",
+    "episode_outcome",  # envs.outcomes.OUTCOMES index: how the episode ended
+    "episode_end_vessel",  # the guidewire tip's vessel at the end, an index into the patient's vessel_names
+    "episode_slack_mm",  # wire fed in beyond the tip's progress along the route (buckling)
 )
 
 
@@ -121,6 +125,8 @@ class ThromboNavEnv(EnvBase):
         self.sim = simulator or BatchSimulator(
             self.patients, self.num_envs, self.device, config.rod, scale_range=config.scale_range
         )
+        self.outcomes = OutcomeTracker(self.sim.paths.packed, self.num_envs, self.device)
+        self._fold_node = self.sim.wire_node(FOLD_BACK_MM)
         self._projected_lumen = [np.concatenate([v.points_mm for v in vasc.vessels.values()]) for vasc in self.patients]
         self._make_specs()
         self._allocate()
@@ -329,7 +335,8 @@ class ThromboNavEnv(EnvBase):
         self.norm_centre[ids] = torch.as_tensor(np.array([b[0] for b in boxes]), dtype=torch.float32, device=dev)
         self.norm_half[ids] = torch.as_tensor(np.array([b[1] for b in boxes]), dtype=torch.float32, device=dev)
         tip = self._tip()
-        length = self.sim.path_length_mm(tip).to(torch.float64)
+        vessel, length = self.sim.path_query(tip)
+        self.outcomes.reset(ids, length, self.sim.inserted[:, 1], vessel)
         self.path_length[ids] = length[ids]
         self.initial_path_length[ids] = length[ids]
         self.prev_tip[ids] = tip[ids]
@@ -409,7 +416,9 @@ class ThromboNavEnv(EnvBase):
         self.prev_action = action.clone()
         self.step_count += 1
         tip = self._tip()
-        length = self.sim.path_length_mm(tip).to(torch.float64)
+        vessel, length = self.sim.path_query(tip)
+        proximal = self.sim.path_length_mm(self.sim.x[:, self._fold_node]).to(torch.float64)
+        self.outcomes.update(self.step_count, length, proximal, self.sim.inserted[:, 1], vessel)
         delta = length - self.path_length
         self.path_length = length
         self.trajectory_length += torch.linalg.norm(tip - self.prev_tip, dim=1)
@@ -425,6 +434,7 @@ class ThromboNavEnv(EnvBase):
         steps = self.step_count.to(torch.float64)
         ratio = 1.0 - length / torch.clamp(self.initial_path_length, min=1e-6)
         col = lambda v: (v.to(torch.float32) * done).unsqueeze(1)  # noqa: E731
+        outcome, _ = self.outcomes.classify(self.step_count, self.sim.target_vessel_index, reached, fault)
         episode = {
             "episode_success": col(reached),
             "episode_procedure_time_s": col(steps * cfg.dt * reached),
@@ -434,6 +444,9 @@ class ThromboNavEnv(EnvBase):
             "episode_peak_tip_force_n": col(self.force_peak),
             "episode_fault": col(fault),
             "episode_steps": col(steps),
+            "episode_outcome": col(outcome),
+            "episode_end_vessel": col(self.outcomes.local_vessel(self.patient_index)),
+            "episode_slack_mm": col(self.outcomes.slack_mm),
         }
         return self._observe(
             reward=reward.float().unsqueeze(1),

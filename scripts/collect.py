@@ -1,6 +1,7 @@
 """Record a trained agent's trajectories as a dataset.
 
     python scripts/collect.py checkpoint=RUN/checkpoints/best.pt episodes=250 out=DATA
+    python scripts/collect.py checkpoint=... demonstrator=oracle out=DATA   # privileged demonstrations
 
 
 Thin Hydra entry point (configs/collect.yaml); the work is `algos.collection.collect_dataset`.
@@ -23,6 +24,7 @@ def main(cfg: DictConfig) -> None:
         seed=int(cfg.seed),
         explore=bool(cfg.explore),
         device=str(cfg.device),
+        demonstrator=str(cfg.demonstrator),
     )
     overall = result["summary"]["all"]
     print(

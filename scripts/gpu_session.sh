@@ -19,6 +19,8 @@
 #                                            # the same with compiled updates (CUDA graphs)
 #   bash scripts/gpu_session.sh mesh_walls   # mesh-wall queries next to the analytic field, and a simulator step (~2 min)
 #   bash scripts/gpu_session.sh sim_peak     # simulator only, sequential vs parallel paths to 65536 envs (~3 min)
+#   bash scripts/gpu_session.sh ceiling      # the privileged oracle, push, scripted and random on gpu_short's
+#                                            # evaluation episodes, then the oracle per task x patient (~8 min)
 #
 # Every stage writes JSON / CSV / logs under $OUT (the device tool brings that folder back).
 set -uo pipefail
@@ -55,7 +57,7 @@ sim_paths() {  # the simulator's three solver paths at 1, 4096 and 16384 environ
 }
 trap 'tar czf "$OUT/warp_cuda_cache.tgz" .warp_cuda_cache 2>/dev/null' EXIT
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | tee "$OUT/gpu.txt"
-stage=${1:?stage: probe | bench | profile | core | mini | bench_tdmpc2 | bench_compile | compile_probe | sac_speed | sac_a1 | gpu_short | mesh_walls | sim_peak}
+stage=${1:?stage: probe | bench | profile | core | mini | bench_tdmpc2 | bench_compile | compile_probe | sac_speed | sac_a1 | ceiling | gpu_short | mesh_walls | sim_peak}
 shift
 case "$stage" in
   probe)
@@ -158,6 +160,20 @@ case "$stage" in
     timeout 200 python3 scripts/bench_sim.py --device cuda:0 --num-envs 4096 16384 65536 --steps 8 \
       --paths sequential parallel --json "$OUT/bench_sim_peak_cuda.json" 2>&1 | quiet
     ;;
+  ceiling)  # which tasks can be solved: privileged controllers on the study's episodes, ten patients
+    load_kernels
+    # gpu_short's 100 evaluation episodes (seed 1000003, every patient x task pair in turn)
+    timeout 280 python3 scripts/evaluate.py "agents=[oracle,push,scripted,random]" episodes=100 num_envs=100 \
+      device=cuda seed=1000003 tasks=all patients=all out="$RUNS/ceiling_eval" 2>&1 | quiet | tail -30
+    for f in table.md failures.md episodes.json; do cp "$RUNS/ceiling_eval/$f" "$OUT/ceiling_$f" 2>/dev/null; done
+    # the oracle on 10 episodes of every task x patient pair (500, one batch)
+    timeout 240 python3 scripts/evaluate.py "agents=[oracle]" episodes=500 num_envs=500 device=cuda seed=1000003 \
+      tasks=all patients=all out="$RUNS/ceiling_pairs" 2>&1 | quiet | tail -12
+    cp "$RUNS/ceiling_pairs/episodes.json" "$OUT/ceiling_pairs_episodes.json" 2>/dev/null
+    # with the training's scale augmentation (0.7-1.3), 20 episodes per task
+    timeout 200 python3 scripts/scripted_baseline.py --controller oracle --episodes 20 --patients all \
+      --num-envs 20 --seed 1000003 --device cuda --json "$OUT/oracle_augmented.json" 2>&1 | quiet
+    ;;
   gpu_short)
     load_kernels
     # A limit under the call's, so that whatever finished comes back; re-running this stage on the
@@ -176,7 +192,7 @@ case "$stage" in
     cp /tmp/weights/multi_task_*.pt "$OUT"/ 2>/dev/null
     ;;
   *)
-    echo "unknown stage '$stage'; valid: probe, bench, profile, core, mini, bench_tdmpc2, bench_compile, compile_probe, sac_speed, sac_a1, gpu_short, mesh_walls, sim_peak" >&2
+    echo "unknown stage '$stage'; valid: probe, bench, profile, core, mini, bench_tdmpc2, bench_compile, compile_probe, sac_speed, sac_a1, ceiling, gpu_short, mesh_walls, sim_peak" >&2
     exit 2
     ;;
 esac

@@ -5,8 +5,11 @@ and five tasks, the policy's mean action, success rate, procedure time and path 
 episodes come from the environment's balanced schedule (`EnvConfig.episode_schedule`): every
 (patient, task) pair in turn, starts and targets drawn from the evaluation seed, no scale
 augmentation, so every agent, and the uniform-random baseline ("random"), faces identical
-episodes whatever its batch size. A held-out list names patients kept out of training (the
-generalisation test: train on 8, evaluate on 2); agents that trained on one of them are refused.
+episodes whatever its batch size. Besides checkpoints, an agent may be a baseline that learns
+nothing (`algos.baselines`): "random", "push" (the best constant push, chosen on training
+episodes), and the privileged "scripted" and "oracle" controllers (the ceiling). A held-out list
+names patients kept out of training (the generalisation test: train on 8, evaluate on 2); agents
+that trained on one of them are refused.
 """
 
 from __future__ import annotations
@@ -16,42 +19,42 @@ from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+from algos.baselines import BASELINES, baseline_policy, choose_push, push_name
 from algos.checkpoint import load_checkpoint
-from algos.evaluation import RandomPolicy, run_episodes
+from algos.evaluation import run_episodes
 from algos.registry import agent_from_checkpoint, checkpoint_task_names
 from algos.training import make_env
 from envs.anatomy.patients import list_patients, patient_path
 from envs.config import EnvConfig
 from envs.tasks import TASK_NAMES
-from envs.thrombonav_env import ACTION_DIM
 
-RANDOM = "random"
 #: Options the evaluation sets itself: fixed episodes, no augmentation.
 EVALUATION_OPTIONS = {"episode_schedule": "balanced", "augment": False}
 
 
 @dataclass(frozen=True)
 class AgentSource:
-    """An agent to evaluate: a scripts/train.py checkpoint, or uniform random actions."""
+    """An agent to evaluate: a scripts/train.py checkpoint, or a baseline (one of `BASELINES`)."""
 
     name: str
     checkpoint: Path | None = None
     payload: dict[str, Any] = field(default_factory=dict, repr=False, compare=False)
+    baseline: str | None = None
 
     @property
-    def is_random(self) -> bool:
+    def is_baseline(self) -> bool:
         return self.checkpoint is None
 
     def env_config(self, env_config: EnvConfig) -> EnvConfig:
         """`env_config` as this agent must see it: "task_index" in its own task indices (matched by
-        name; a task it was not trained on is refused by name). Random actions take it as it is."""
-        if self.is_random:
+        name; a task it was not trained on is refused by name). Baselines take it as it is."""
+        if self.is_baseline:
             return env_config
         return replace(env_config, task_space=checkpoint_task_names(self.payload))
 
     def describe(self) -> dict[str, Any]:
-        if self.is_random:
-            return {"name": self.name, "checkpoint": None, "algo": RANDOM}
+        if self.is_baseline:
+            return {"name": self.name, "checkpoint": None, "algo": self.baseline}
         env = self.payload.get("env_config", {})
         return {
             "name": self.name,
@@ -64,9 +67,12 @@ class AgentSource:
 
 
 def load_agent_sources(agents: Sequence[str], names: Sequence[str] | None = None) -> list[AgentSource]:
-    """Checkpoint paths or "random", named by `names` or else by algorithm (made unique with _2, _3...)."""
+    """Checkpoint paths or baseline names (`BASELINES`), named by `names` or else by algorithm or
+    baseline (made unique with _2, _3...)."""
     if not agents:
-        raise ValueError("agents is empty; give one or more checkpoints (best.pt / latest.pt) or 'random'")
+        raise ValueError(
+            f"agents is empty; give one or more checkpoints (best.pt / latest.pt) or baselines ({', '.join(BASELINES)})"
+        )
     if names is not None and len(names) != len(agents):
         raise ValueError(f"names has {len(names)} entries for {len(agents)} agents; give one name per agent")
     if names is not None and len(set(map(str, names))) != len(names):
@@ -74,15 +80,16 @@ def load_agent_sources(agents: Sequence[str], names: Sequence[str] | None = None
     sources = []
     for number, agent in enumerate(agents):
         agent = str(agent)
-        payload = {} if agent == RANDOM else load_checkpoint(agent)
-        name = str(names[number]) if names is not None else (RANDOM if agent == RANDOM else payload["algo"])
-        sources.append(AgentSource(name, None if agent == RANDOM else Path(agent), payload))
+        baseline = agent if agent in BASELINES else None
+        payload = {} if baseline else load_checkpoint(agent)
+        name = str(names[number]) if names is not None else (baseline or payload["algo"])
+        sources.append(AgentSource(name, None if baseline else Path(agent), payload, baseline))
     taken: dict[str, int] = {}
     unique = []
     for source in sources:
         taken[source.name] = taken.get(source.name, 0) + 1
         name = source.name if taken[source.name] == 1 else f"{source.name}_{taken[source.name]}"
-        unique.append(AgentSource(name, source.checkpoint, source.payload))
+        unique.append(replace(source, name=name))
     return unique
 
 
@@ -108,7 +115,7 @@ def evaluation_env_config(
     """The evaluation environment: the first checkpoint's env settings (defaults for random only),
     with the chosen tasks and patients ("trained": the first checkpoint's), the held-out patients
     if given, `options` (EnvConfig fields), and the fixed-episode settings."""
-    first = next((s for s in sources if not s.is_random), None)
+    first = next((s for s in sources if not s.is_baseline), None)
     base = dict(first.payload["env_config"]) if first is not None else asdict(EnvConfig())
     base.pop("task_space", None)  # each agent's own task indices are set per agent (`AgentSource.env_config`)
     options = dict(options or {})
@@ -137,15 +144,32 @@ def evaluate_agents(
     num_envs: int = 16,
     device: str = "cpu",
     seed: int = 1_000_003,
+    notes: dict[str, Any] | None = None,
 ) -> dict[str, list[dict]]:
-    """{agent name: per-episode records} of every agent on the same `episodes` fixed episodes."""
+    """{agent name: per-episode records} of every agent on the same `episodes` fixed episodes.
+
+    The push baseline is chosen first, on training episodes of the same tasks and patients
+    (`algos.baselines.choose_push`: the random schedule, the first checkpoint's augmentation, a
+    seed of its own); `notes`, if given, receives its action and every candidate's success.
+    """
     if env_config.episode_schedule != "balanced":
         raise ValueError("evaluate_agents needs the balanced schedule (use evaluation_env_config)")
+    push_action = None
+    if any(s.baseline == "push" for s in sources):
+        first = next((s for s in sources if not s.is_baseline), None)
+        augment = bool(first.payload["env_config"].get("augment", True)) if first is not None else True
+        training = replace(env_config, augment=augment)
+        push_action, candidates = choose_push(training, min(episodes, 50), min(num_envs, 50), device)
+        if notes is not None:
+            notes["push"] = {"action": list(push_action), "name": push_name(push_action), "candidates": candidates}
     out = {}
     for source in sources:
-        agent = None if source.is_random else agent_from_checkpoint(source.payload, device)
+        agent = None if source.is_baseline else agent_from_checkpoint(source.payload, device)
         env = make_env(source.env_config(env_config), num_envs, device, seed, agent)
-        policy = RandomPolicy(ACTION_DIM, seed) if agent is None else agent.policy(explore=False)
+        if agent is None:
+            policy = baseline_policy(source.baseline, env.base_env, seed, push_action)
+        else:
+            policy = agent.policy(explore=False)
         records, _ = run_episodes(env, policy, episodes, seed)
         env.close()
         out[source.name] = records

@@ -32,8 +32,9 @@ from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any, ClassVar
 
+from algos.baselines import BASELINES
 from algos.checkpoint import load_checkpoint
-from algos.collection import collect_dataset
+from algos.collection import DEMONSTRATORS, collect_dataset
 from algos.registry import available_algorithms
 from algos.study.cache import completed, mark_done
 from algos.study.curves import write_learning_curves
@@ -112,10 +113,16 @@ class _EpisodeStage:
 
 @dataclass(frozen=True)
 class CollectStage(_EpisodeStage):
-    """Stage 2: record each single-task agent's episodes."""
+    """Stage 2: record each single-task agent's episodes (or a demonstrator's, on its task)."""
 
     section: ClassVar[str] = "collect"
     seed: int = 2024
+    #: Who records them: "agent" (the paper's), or the privileged "oracle" / "scripted" controller.
+    demonstrator: str = "agent"
+
+    def _rules(self) -> dict[str, tuple[bool, str]]:
+        valid = (self.demonstrator in DEMONSTRATORS, f"one of {DEMONSTRATORS}")
+        return {**super()._rules(), "demonstrator": valid}
 
 
 @dataclass(frozen=True)
@@ -158,10 +165,19 @@ class EvaluateStage(_EpisodeStage):
 
     section: ClassVar[str] = "evaluate"
     seed: int = 1_000_003
-    random_baseline: bool = False
+    #: Baselines evaluated beside the agents on the same episodes (`algos.baselines.BASELINES`): "random",
+    #: "push" (the best constant push, chosen on training episodes), the privileged "scripted" and "oracle".
+    baselines: tuple[str, ...] = ("random", "push")
+
+    def __post_init__(self) -> None:
+        if isinstance(self.baselines, list | tuple):
+            object.__setattr__(self, "baselines", tuple(self.baselines))
+        super().__post_init__()
 
     def _rules(self) -> dict[str, tuple[bool, str]]:
-        return {**super()._rules(), "random_baseline": (isinstance(self.random_baseline, bool), "true or false")}
+        ok = isinstance(self.baselines, tuple) and len(set(self.baselines)) == len(self.baselines)
+        ok = ok and set(self.baselines) <= set(BASELINES)
+        return {**super()._rules(), "baselines": (ok, f"a list of different baselines of {list(BASELINES)}")}
 
 
 SECTIONS = {"single_task": SingleTaskStage, "collect": CollectStage, "multi_task": MultiTaskStage}
@@ -360,9 +376,16 @@ class Pipeline:
                 if dataset.exists():  # left by an interrupted run of this stage (no marker)
                     shutil.rmtree(dataset)
                 result = collect_dataset(
-                    checkpoint, dataset, stage.episodes, stage.num_envs, stage.seed, device=self.device
+                    checkpoint,
+                    dataset,
+                    stage.episodes,
+                    stage.num_envs,
+                    stage.seed,
+                    device=self.device,
+                    demonstrator=stage.demonstrator,
                 )
                 meta = {"checkpoint": str(checkpoint), "task": task, "transitions": result["transitions"]}
+                meta["demonstrator"] = stage.demonstrator
                 write_records(directory, {f"single_task_{task}": result["records"]}, meta)
                 return {"transitions": result["transitions"]}
 
@@ -372,7 +395,8 @@ class Pipeline:
         return datasets
 
     def single_task_report(self, trained: dict[str, dict]) -> dict[str, Any]:
-        """The single-task agents on their recorded episodes (the paper's Table 1)."""
+        """The single-task agents on their recorded episodes (the paper's Table 1), or the
+        demonstrator's episodes where a demonstrator recorded them (`pipeline.collect.demonstrator`)."""
         directory = self.run_dir / "report" / "single_task"
 
         def work():
@@ -391,7 +415,9 @@ class Pipeline:
                 "held_out": [],  # recorded on the training patients
                 "env_config": {**env, "tasks": list(trained)},
             }
-            write_report(directory, {f"{self.settings.single_task.algo} (single-task)": records}, meta)
+            demonstrator = self.settings.collect.demonstrator
+            name = f"{self.settings.single_task.algo} (single-task)" if demonstrator == "agent" else demonstrator
+            write_report(directory, {name: records}, meta)
 
         fingerprint = {"upstream": [m["digest"] for m in trained.values()], "collect": asdict(self.settings.collect)}
         return self._run_stage("report/single_task", directory, fingerprint, work)
@@ -416,8 +442,8 @@ class Pipeline:
         directory = self.run_dir / "report"
         algos = list(trained)
         agents = [str(_checkpoint(self.run_dir / "multi_task" / algo, stage.checkpoint)) for algo in algos]
-        names = [*algos, *(["random"] if stage.random_baseline else [])]
-        agents += ["random"] if stage.random_baseline else []
+        names = [*algos, *stage.baselines]
+        agents += list(stage.baselines)
         held_out = list(self.settings.held_out_patients)
 
         def work():

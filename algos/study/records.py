@@ -32,16 +32,19 @@ RECORD_FIELDS: dict[str, type] = {
     **dict.fromkeys(START_COLUMNS, float),
     **dict.fromkeys(EPISODE_KEYS, float),
 }
+#: Columns that records written before the outcome classes (envs.outcomes) lack; read back without them.
+LATER_COLUMNS = ("episode_outcome", "episode_end_vessel", "episode_slack_mm")
 
 
 def _rows(records_by_agent: dict[str, list[dict]]) -> list[dict[str, Any]]:
     rows = []
     for agent, records in records_by_agent.items():
         for record in records:
-            missing = [key for key in RECORD_FIELDS if key != "agent" and key not in record]
+            missing = [key for key in RECORD_FIELDS if key not in ("agent", *LATER_COLUMNS) and key not in record]
             if missing:
                 raise ValueError(f"record of agent {agent!r} lacks {missing} (not from algos.evaluation.run_episodes?)")
-            rows.append({"agent": agent, **{key: record[key] for key in RECORD_FIELDS if key != "agent"}})
+            values = {key: record.get(key, math.nan) for key in RECORD_FIELDS if key != "agent"}
+            rows.append({"agent": agent, **values})
     return rows
 
 
@@ -75,10 +78,10 @@ def read_records(path: str | Path) -> tuple[dict[str, list[dict]], dict[str, Any
         raise ValueError(f"{path}: episode records must be a .csv or .json file written by write_records")
     out: dict[str, list[dict]] = {}
     for number, row in enumerate(rows):
-        missing = [key for key in RECORD_FIELDS if key not in row]
+        missing = [key for key in RECORD_FIELDS if key not in row and key not in LATER_COLUMNS]
         if missing:
             raise ValueError(f"{path}: row {number} lacks column(s) {missing}")
-        record = {key: _parse(kind, row[key]) for key, kind in RECORD_FIELDS.items()}
+        record = {key: _parse(kind, row[key]) for key, kind in RECORD_FIELDS.items() if key in row}
         out.setdefault(record.pop("agent"), []).append(record)
     if not out:
         raise ValueError(f"{path} holds no episode records")

@@ -7,6 +7,7 @@ earlier evaluation instead, it only re-tabulates them. Files (each written atomi
     table.md / table.csv / table.tex              per task + Mean (the paper's Table 2 layout)
     per_patient.md / per_patient.csv / per_patient.tex
     p_values.csv                                  every pair of agents, per task and per patient
+    failures.md / failures.csv                    how episodes ended (envs.outcomes), per agent and task
     episodes.csv / episodes.json                  per-episode records (re-tabulate with records=...)
     success_rate_per_task.png, procedure_time_distribution.png
     report.json                                   what was evaluated, how, and the summaries
@@ -27,8 +28,15 @@ from algos.study.episodes import evaluate_agents, evaluation_env_config, load_ag
 from algos.study.plots import plot_procedure_times, plot_success_by_task
 from algos.study.records import read_records, write_records
 from algos.study.stats import SIGNIFICANCE, paired_tests
-from algos.study.tables import p_values_csv, result_table, summary_csv
-from envs.anatomy.patients import patient_label
+from algos.study.tables import (
+    failure_rows,
+    failures_csv,
+    failures_markdown,
+    p_values_csv,
+    result_table,
+    summary_csv,
+)
+from envs.anatomy.patients import load_patient_spec, patient_label
 from envs.io_utils import atomic_write_text
 from envs.tasks import task_name
 
@@ -40,6 +48,8 @@ REPORT_FILES = (
     "per_patient.csv",
     "per_patient.tex",
     "p_values.csv",
+    "failures.md",
+    "failures.csv",
     "episodes.csv",
     "episodes.json",
     "success_rate_per_task.png",
@@ -84,6 +94,18 @@ def _notes(meta: dict[str, Any], compared: tuple[str, str] | None, episodes: int
         "path length). Forces: guidewire-tip contact force, per-episode mean and peak. Mean ± sample SD over "
         "episodes.",
     ]
+    if "push" in meta:
+        candidates = ", ".join(f"{name} {rate:.0%}" for name, rate in meta["push"]["candidates"].items())
+        notes.append(
+            f"push: the constant action {meta['push']['name']} (catheter, -, guidewire, -; no rotation), the best "
+            f"on training episodes, not these ({candidates})."
+        )
+    privileged = [a["name"] for a in meta.get("agents", []) if a.get("algo") in ("scripted", "oracle")]
+    if privileged:
+        notes.append(
+            f"{', '.join(privileged)}: privileged controllers that read the simulator's state (the scripted rules; "
+            "the oracle, sampling MPC over the simulator itself): what can be reached, not what a policy should."
+        )
     trained = [(a["name"], a["trained_env_steps"]) for a in meta.get("agents", []) if a.get("trained_env_steps")]
     if trained:
         listed = ", ".join(f"{name} {steps:,}" for name, steps in trained)
@@ -139,6 +161,9 @@ def write_report(
         write(f"{stem}.tex", table.to_latex())
         write(f"{stem}.csv", summary_csv(records_by_agent, by))
     write("p_values.csv", p_values_csv(tests))
+    failures = failure_rows(records_by_agent, _vessel_names(meta))
+    write("failures.md", failures_markdown(failures, f"{title}: how the episodes ended"))
+    write("failures.csv", failures_csv(failures))
     for path in write_records(out_dir, records_by_agent, meta):
         written[path.name] = path
     written["success_rate_per_task.png"] = plot_success_by_task(records_by_agent, out_dir / "success_rate_per_task.png")
@@ -149,6 +174,17 @@ def write_report(
     report = {"meta": meta, "compared": compared, "summaries": summaries}
     write("report.json", json.dumps(_finite(report), indent=1) + "\n")
     return written
+
+
+def _vessel_names(meta: dict[str, Any]) -> dict[str, tuple[str, ...]]:
+    """{patient label: vessel names} of the evaluated patients (for naming wrong branches)."""
+    names = {}
+    for patient in meta.get("env_config", {}).get("patients", []):
+        try:
+            names[patient_label(str(patient))] = load_patient_spec(str(patient)).vessel_names
+        except (OSError, ValueError):  # a patient file moved since: its branches stay numbered
+            continue
+    return names
 
 
 def _finite(value):
@@ -179,7 +215,7 @@ def run_evaluation(
     compare: Sequence[str] | None = None,
     records: str | Path | None = None,
 ) -> dict[str, Any]:
-    """Evaluate `agents` (checkpoints or "random") on the same fixed episodes and write the report;
+    """Evaluate `agents` (checkpoints or baselines) on the same fixed episodes and write the report;
     with `records` (an earlier episodes.csv/json), re-tabulate those instead of running anything."""
     if records is not None:
         if agents:
@@ -191,8 +227,10 @@ def run_evaluation(
             raise ValueError(f"episodes = {episodes!r} is invalid; must be an int >= 1")
         sources = load_agent_sources(agents, names)
         env_config = evaluation_env_config(sources, tasks, patients, held_out, env_options)
-        records_by_agent = evaluate_agents(sources, env_config, episodes, num_envs, device, seed)
+        notes: dict[str, Any] = {}
+        records_by_agent = evaluate_agents(sources, env_config, episodes, num_envs, device, seed, notes)
         meta = {
+            **notes,
             "agents": [s.describe() for s in sources],
             "episodes": episodes,
             "num_envs": num_envs,

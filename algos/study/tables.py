@@ -13,10 +13,12 @@ from __future__ import annotations
 import csv
 import io
 import math
+from collections import Counter
 from dataclasses import dataclass, field
 
-from algos.evaluation import summarise
+from algos.evaluation import group_records, summarise
 from algos.study.stats import SIGNIFICANCE
+from envs.outcomes import OUTCOMES
 
 MEAN_ROW = "Mean"
 
@@ -185,3 +187,51 @@ def p_values_csv(tests_by_pair: dict[tuple[str, str], dict[str, dict[str, dict[s
                     numbers = [repr(result[k]) for k in ("pairs", "mean_difference", "t_statistic", "p_value")]
                     writer.writerow([grouping, _label(group), agent_a, agent_b, metric, *numbers])
     return out.getvalue()
+
+
+def failure_rows(records_by_agent: dict[str, list[dict]], vessel_names: dict[str, tuple[str, ...]]) -> list[dict]:
+    """Per agent and task (and all tasks): how the episodes ended (`envs.outcomes.OUTCOMES`, as shares)
+    and the vessel failed episodes most often ended in off the route ("wrong_branch"), named with
+    `vessel_names` {patient label: the patient's vessel names}. Records from before the outcome
+    classes give NaN shares."""
+    rows = []
+    for agent, records in records_by_agent.items():
+        groups = group_records(records, "task")
+        for task, group in [*((t, g) for t, g in groups.items() if t != "all"), ("all", groups["all"])]:
+            known = [r for r in group if math.isfinite(float(r.get("episode_outcome", math.nan)))]
+            row = {"agent": agent, "task": MEAN_ROW if task == "all" else task, "episodes": len(group)}
+            for code, name in enumerate(OUTCOMES):
+                share = sum(int(r["episode_outcome"]) == code for r in known) / len(known) if known else math.nan
+                row[name] = share
+            wrong = Counter(
+                _vessel(vessel_names, r["patient"], r["episode_end_vessel"])
+                for r in known
+                if int(r["episode_outcome"]) == OUTCOMES.index("wrong_branch")
+            )
+            row["wrong_branch_mostly"] = wrong.most_common(1)[0][0] if wrong else ""
+            rows.append(row)
+    return rows
+
+
+def _vessel(vessel_names: dict[str, tuple[str, ...]], patient: str, index: float) -> str:
+    names = vessel_names.get(patient, ())
+    return names[int(index)] if 0 <= int(index) < len(names) else f"vessel {int(index)}"
+
+
+def failures_markdown(rows: list[dict], title: str) -> str:
+    """`failure_rows` as a markdown table, shares in percent."""
+    header = ["Agent", "Task", "Episodes", *OUTCOMES, "wrong branch (most often)"]
+    lines = [f"### {title}", "", "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for row in rows:
+        shares = [("n/a" if not math.isfinite(row[name]) else f"{100 * row[name]:.0f}") for name in OUTCOMES]
+        cells = [row["agent"], row["task"], str(row["episodes"]), *shares, row["wrong_branch_mostly"]]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def failures_csv(rows: list[dict]) -> str:
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, fieldnames=list(rows[0]) if rows else ["agent"], lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(rows)
+    return buffer.getvalue()

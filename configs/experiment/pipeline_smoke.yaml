@@ -35,4 +35,4 @@ pipeline:
   single_task: {algo: sac, total_steps: 80, time_limit_s: null, overrides: []}
   collect: {episodes: 3, num_envs: 3, seed: 2024, checkpoint: best}
   multi_task: {algos: [sac, tdmpc2], total_steps: 80, time_limit_s: null, store_recurrent_state: false}
-  evaluate: {episodes: 10, num_envs: 10, seed: 1000003, checkpoint: best, random_baseline: true}
+  evaluate: {episodes: 10, num_envs: 10, seed: 1000003, checkpoint: best, baselines: [random, push]}

@@ -47,3 +47,17 @@ def test_collect_writes_a_dataset_that_seeds_a_buffer(tmp_path):
     assert added == len(buffer) == 2 * (data.shape[0] // 2), f"added {added}, buffer {len(buffer)}"
     with pytest.raises(DatasetError, match="already exists"):
         collect_dataset(tmp_path / "best.pt", tmp_path / "ds", episodes=1, num_envs=2)
+
+
+def test_a_demonstrator_records_the_checkpoints_task_instead_of_its_agent(tmp_path):
+    """The scripted controller records A1 (which it solves) in the checkpoint's own env settings."""
+    agent = make_agent("sac", AGENT, obs_dim=30, action_dim=4, num_tasks=1)
+    env_config = EnvConfig(tasks=("A1",), patients=("P01",), max_steps=60, start_within_path_mm=60.0)
+    payload = {"algo": "sac", "algo_config": AGENT, "env_config": asdict(env_config), "agent": agent.state_dict()}
+    save_checkpoint(tmp_path / "best.pt", {**payload, "counters": {"env_steps": 1}})
+    result = collect_dataset(tmp_path / "best.pt", tmp_path / "ds", episodes=2, num_envs=2, demonstrator="scripted")
+    _, meta = load_trajectory_dataset(tmp_path / "ds", expected_obs_dim=30, expected_action_dim=4)
+    assert meta["config"]["demonstrator"] == "scripted" and meta["task_names"] == ["A1"], meta["config"]
+    assert result["summary"]["A1"]["success_rate"] == 1.0, result["summary"]["A1"]
+    with pytest.raises(ValueError, match="demonstrator = 'expert' is invalid; must be one of"):
+        collect_dataset(tmp_path / "best.pt", tmp_path / "ds2", episodes=1, demonstrator="expert")

@@ -38,7 +38,7 @@ def test_an_agent_sees_its_own_task_indices_and_untrained_tasks_are_refused_by_n
     assert legacy.env_config(EnvConfig(tasks=("A3R",), patients=("P01",))).task_list[0].index == 4
 
 
-def test_evaluate_script_runs_a_checkpoint_and_random_on_identical_episodes(tmp_path):
+def test_evaluate_script_runs_a_checkpoint_random_and_the_push_on_identical_episodes(tmp_path):
     run_dir = tmp_path / "run"
     overrides = ["algo=sac", "experiment=smoke", f"run_dir={run_dir}", "training.total_steps=40"]
     overrides += ["training.steps_per_collect=10", "task=[A3L,A3R]"]
@@ -46,7 +46,7 @@ def test_evaluate_script_runs_a_checkpoint_and_random_on_identical_episodes(tmp_
     train(compose_config(overrides))
     checkpoint = run_dir / "checkpoints" / "best.pt"
     out = tmp_path / "eval"
-    command = [sys.executable, str(REPO / "scripts" / "evaluate.py"), f"agents=[{checkpoint},random]"]
+    command = [sys.executable, str(REPO / "scripts" / "evaluate.py"), f"agents=[{checkpoint},random,push]"]
     command += ["episodes=6", "num_envs=4", "tasks=[A3L,A3R]", f"out={out}"]
     proc = subprocess.run(command, cwd=REPO, capture_output=True, text=True, timeout=400)
     assert proc.returncode == 0, f"evaluate.py failed ({proc.returncode}):\n{proc.stderr[-3000:]}"
@@ -56,12 +56,14 @@ def test_evaluate_script_runs_a_checkpoint_and_random_on_identical_episodes(tmp_
 
     with open(out / "episodes.csv", newline="") as handle:
         rows = list(csv.DictReader(handle))
-    by_agent = {agent: [r for r in rows if r["agent"] == agent] for agent in ("sac", "random")}
-    assert [len(v) for v in by_agent.values()] == [6, 6], {k: len(v) for k, v in by_agent.items()}
+    by_agent = {agent: [r for r in rows if r["agent"] == agent] for agent in ("sac", "random", "push")}
+    assert [len(v) for v in by_agent.values()] == [6, 6, 6], {k: len(v) for k, v in by_agent.items()}
     identity = ["episode_index", "task", "patient", *START_COLUMNS]
     sac = [[r[k] for k in identity] for r in by_agent["sac"]]
     rand = [[r[k] for k in identity] for r in by_agent["random"]]
     assert sac == rand, f"the agents faced different episodes:\n{sac}\n{rand}"
+    assert sac == [[r[k] for k in identity] for r in by_agent["push"]], "the push faced other episodes"
+    assert {r["episode_outcome"] for r in rows} <= {str(float(c)) for c in range(6)}, "outcome codes missing"
     assert Counter(r["task"] for r in by_agent["sac"]) == {"A3L": 3, "A3R": 3}, "episodes not balanced over tasks"
     assert len({r["initial_path_length_mm"] for r in by_agent["sac"]}) == 6, "episodes repeat a start"
 
@@ -69,9 +71,14 @@ def test_evaluate_script_runs_a_checkpoint_and_random_on_identical_episodes(tmp_
     assert report["compared"] == ["sac", "random"], report["compared"]
     agents = {a["name"]: a for a in report["meta"]["agents"]}
     assert agents["sac"]["trained_env_steps"] == 40 and agents["random"]["checkpoint"] is None, agents
+    push = report["meta"]["push"]  # chosen on training episodes, each candidate's success recorded
+    assert len(push["candidates"]) == 8 and push["name"] in push["candidates"], push
+    assert push["candidates"][push["name"]] == max(push["candidates"].values()), push
+    assert f"push: the constant action {push['name']}" in (out / "table.md").read_text()
     with open(out / "p_values.csv", newline="") as handle:
         p_rows = list(csv.DictReader(handle))
     overall = [r for r in p_rows if r["grouping"] == "task" and r["group"] == "Mean" and r["metric"] == "path_ratio"]
+    overall = [r for r in overall if (r["agent_a"], r["agent_b"]) == ("sac", "random")]
     assert len(overall) == 1 and float(overall[0]["pairs"]) == 6, overall
 
     again = run_evaluation(tmp_path / "retab", records=out / "episodes.json")

@@ -112,11 +112,12 @@ def test_smoke_pipeline_crash_resume_and_cached_rerun(tmp_path, monkeypatch):
         assert (run_dir / "single_task" / task / "checkpoints" / "best.pt").is_file(), f"no {task} checkpoint"
         assert (run_dir / "datasets" / task / "dataset" / DATASET_META).is_file(), f"no {task} dataset"
     report = run_dir / "report"
-    check_report(report, ["sac", "tdmpc2", "random"])
+    check_report(report, ["sac", "tdmpc2", "random", "push"])
     check_report(report / "single_task", ["sac (single-task)"])
     p_rows = rows(report / "p_values.csv")
     pairs = {(r["agent_a"], r["agent_b"]) for r in p_rows}
-    assert pairs == {("sac", "tdmpc2"), ("sac", "random"), ("tdmpc2", "random")}, pairs
+    agents = ("sac", "tdmpc2", "random", "push")
+    assert pairs == {(a, b) for i, a in enumerate(agents) for b in agents[i + 1 :]}, pairs
     curves = rows(report / "learning_curves.csv")
     for agent in ("sac", "tdmpc2"):
         steps = [int(r["env_steps"]) for r in curves if r["agent"] == agent and r["group"] == "all"]
