@@ -58,6 +58,11 @@ class OracleConfig:
     #: Weight of the catheter tip's path length in a rollout's score (the wire tip's weighs 1): support
     #: that follows the wire along the route, and a catheter kept out of side branches.
     catheter_weight: float = 0.35
+    #: Weight of the wire fed in during a rollout beyond the tip's progress along the route (buckling).
+    slack_weight: float = 0.2
+    #: Weight of the wire's lead over the catheter beyond `max_lead_mm` (unsupported wire pushes poorly).
+    lead_weight: float = 0.1
+    max_lead_mm: float = 80.0
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -80,6 +85,9 @@ class OracleConfig:
             ),
             ("catheter_gain_per_mm", self.catheter_gain_per_mm > 0, "> 0"),
             ("catheter_weight", 0 <= self.catheter_weight < 1, "in [0, 1)"),
+            ("slack_weight", 0 <= self.slack_weight < 1, "in [0, 1)"),
+            ("lead_weight", 0 <= self.lead_weight < 1, "in [0, 1)"),
+            ("max_lead_mm", self.max_lead_mm > 0, "> 0"),
         ]
         require_valid("OracleConfig.", checks, self)
 
@@ -113,7 +121,7 @@ class SimulatorOracle:
         self._age = torch.zeros(e, dtype=torch.int64)  # steps of the current plan used
         self._valid = torch.zeros(e, dtype=torch.bool)  # False from a reset until the next plan
         self._clock = 0  # every environment is replanned together, every `replan_every` steps
-        self._source = np.repeat(np.arange(e), k)
+        self._source = torch.as_tensor(np.repeat(np.arange(e), k), device=env.device)  # shadow row -> env
 
     # ------------------------------------------------------------------ candidates
     def _candidates(self, scripted: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -158,7 +166,7 @@ class SimulatorOracle:
         """Every shadow row gets the whole simulator state of its source environment (rows
         i * K ... i * K + K - 1 of environment i): rods, insertion frame, patient, scale, target."""
         real, shadow = self.env.sim, self.shadow
-        src = torch.as_tensor(self._source, device=self.env.device)
+        src = self._source
         for name, arr in real.state.named().items():
             wp.to_torch(getattr(shadow.state, name)).copy_(wp.to_torch(arr)[src])
         for name in ("insertion_point", "insertion_direction", "reference_normal"):
@@ -186,6 +194,8 @@ class SimulatorOracle:
         e, k, h = env.num_envs, cfg.candidates, cfg.horizon_steps
         seq, rule = self._candidates(scripted)
         self._load_shadow()
+        fed_before = self.shadow.inserted[:, 1].clone()
+        path_before = env.path_length[self._source]
         flat_seq = seq.reshape(e * k, h, ACTION_DIM).to(env.device, torch.float64)
         flat_rule = rule.reshape(e * k).to(env.device)
         target = env.target_mm[self._source]
@@ -203,7 +213,11 @@ class SimulatorOracle:
             reached_at = torch.where(reached & torch.isinf(reached_at), float(step), reached_at)
         faulted = self.shadow.fault != 0
         catheter = self.shadow.path_length_mm(self.shadow.tracking_points()[:, 0, 0].float()).to(torch.float64)
-        score = path + cfg.catheter_weight * catheter
+        # wire fed in beyond the tip's progress (buckling), and wire unsupported beyond the catheter
+        slack = (self.shadow.inserted[:, 1] - fed_before) - (path_before - path)
+        lead = self.shadow.inserted[:, 1] - self.shadow.inserted[:, 0]
+        score = path + cfg.catheter_weight * catheter + cfg.slack_weight * slack.clamp(min=0.0)
+        score = score + cfg.lead_weight * (lead - cfg.max_lead_mm).clamp(min=0.0)
         score = torch.where(torch.isfinite(reached_at), -1e6 + reached_at, score)
         score = torch.where(faulted, torch.full_like(score, math.inf), score).view(e, k).cpu()
         best = torch.argmin(score, dim=1)

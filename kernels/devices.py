@@ -49,6 +49,12 @@ class DeviceSpec:
     tip_spacing_mm: float = 1.0
     fine_length_mm: float = 20.0
     growth: float = 1.15
+    #: A softer, thinner distal segment of this length (mm from the tip; 0: none), as guidewires are
+    #: made (a tapered core under the tip coil) and as stEVE's J-shaped wire models it (a 15 mm tip of
+    #: 0.7 mm at E 17 MPa on a 0.89 mm, 80 MPa shaft). None: the shaft's value.
+    distal_length_mm: float = 0.0
+    distal_outer_diameter_mm: float | None = None
+    distal_youngs_modulus_kpa: float | None = None
 
     def __post_init__(self) -> None:
         checks = [
@@ -72,6 +78,18 @@ class DeviceSpec:
                 "num_nodes",
                 self.tip_spacing_mm * (self.num_nodes - 1) <= self.length_mm,
                 f"such that (num_nodes - 1) x tip_spacing_mm={self.tip_spacing_mm} <= length_mm={self.length_mm}",
+            ),
+            ("distal_length_mm", 0 <= self.distal_length_mm < self.length_mm, f"in [0, length_mm={self.length_mm})"),
+            (
+                "distal_outer_diameter_mm",
+                self.distal_outer_diameter_mm is None
+                or self.inner_diameter_mm < self.distal_outer_diameter_mm <= self.outer_diameter_mm,
+                f"None or in (inner_diameter_mm={self.inner_diameter_mm}, outer_diameter_mm={self.outer_diameter_mm}]",
+            ),
+            (
+                "distal_youngs_modulus_kpa",
+                self.distal_youngs_modulus_kpa is None or self.distal_youngs_modulus_kpa > 0,
+                "None or > 0",
             ),
         ]
         require_valid(f"DeviceSpec {self.name!r}: ", checks, self)
@@ -118,6 +136,27 @@ class DeviceSpec:
     @property
     def tip_arc_length_mm(self) -> float:
         return math.radians(self.tip_angle_deg) * self.tip_radius_mm
+
+    # --------------------------------------------------------------- per-node sections
+    def node_sections(self, s_mm: np.ndarray) -> dict[str, np.ndarray]:
+        """Section properties at material coordinates `s_mm` (N,): the shaft's, or the distal
+        segment's within `distal_length_mm` of the tip. Keys: outer_radius_mm, axial_stiffness,
+        bending_stiffness, torsional_stiffness, linear_density (units as the scalar properties)."""
+        s_mm = np.asarray(s_mm, dtype=np.float64)
+        distal = (self.length_mm - s_mm) < self.distal_length_mm
+        outer = np.where(distal, self.distal_outer_diameter_mm or self.outer_diameter_mm, self.outer_diameter_mm)
+        youngs = np.where(distal, self.distal_youngs_modulus_kpa or self.youngs_modulus_kpa, self.youngs_modulus_kpa)
+        ro, ri = 0.5 * outer, 0.5 * self.inner_diameter_mm
+        area = math.pi * (ro**2 - ri**2)
+        second_moment = math.pi * (ro**4 - ri**4) / 4.0
+        shear = youngs / (2.0 * (1.0 + self.poisson_ratio))
+        return {
+            "outer_radius_mm": ro,
+            "axial_stiffness": youngs * area,
+            "bending_stiffness": youngs * second_moment,
+            "torsional_stiffness": shear * 2.0 * second_moment,
+            "linear_density": self.density_kg_per_mm3 * area,
+        }
 
     # --------------------------------------------------------------- discretisation
     def node_material_coordinates(self) -> np.ndarray:

@@ -4,7 +4,8 @@
     python scripts/play.py --task A1 --controller random --steps 60 --no-augment
     python scripts/play.py --task A3R --checkpoint outputs/train/best.pt
 
-The controller is uniform random actions, the privileged scripted controller (`envs.scripted`),
+The controller is uniform random actions, the privileged scripted controller (`envs.scripted`) or
+oracle (sampling MPC over the simulator, `envs.oracle`),
 or a trained agent loaded from a checkpoint of `algos.training` (deterministic policy). Success
 looks like: `<out>/<task>_<patient>_<controller>.gif` showing the devices advancing in the
 contrast-filled vessels toward the red target ring, and a `.png` of the path length to the target
@@ -19,6 +20,7 @@ from pathlib import Path
 from envs.anatomy.patients import list_patients
 from envs.config import EnvConfig
 from envs.io_utils import atomic_write_bytes
+from envs.oracle import OracleConfig, SimulatorOracle
 from envs.render import path_length_plot_png, record_episode, write_gif
 from envs.scripted import ScriptedController
 from envs.tasks import TASK_NAMES
@@ -45,6 +47,8 @@ def build(args):
     env = ThromboNavEnv(batch_size=[1], config=EnvConfig(**overrides), seed=args.seed)
     if args.controller == "scripted":
         return env, ScriptedController(env), "scripted"
+    if args.controller == "oracle":
+        return env, SimulatorOracle(env, OracleConfig(seed=args.seed)), "oracle"
     from algos.evaluation import RandomPolicy
 
     return env, RandomPolicy(ACTION_DIM, seed=args.seed), "random"
@@ -54,7 +58,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--task", default="A1", choices=TASK_NAMES)
     parser.add_argument("--patient", default="P01", choices=list_patients())
-    parser.add_argument("--controller", default="scripted", choices=("random", "scripted"))
+    parser.add_argument("--controller", default="scripted", choices=("random", "scripted", "oracle"))
     parser.add_argument(
         "--checkpoint", type=Path, default=None, help="a trained agent's .pt (overrides --controller)"
     )

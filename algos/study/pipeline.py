@@ -406,7 +406,8 @@ class Pipeline:
                 by_agent, meta = read_records(self.run_dir / "datasets" / task / "episodes.json")
                 records += by_agent[f"single_task_{task}"]
                 payload = load_checkpoint(meta["checkpoint"])
-                steps = payload["counters"]["env_steps"]
+                # a demonstrator's episodes owe nothing to the single-task agent's training
+                steps = payload["counters"]["env_steps"] if meta.get("demonstrator", "agent") == "agent" else None
                 agents.append({"name": task, "checkpoint": meta["checkpoint"], "trained_env_steps": steps})
             env = payload["env_config"]
             meta = {
