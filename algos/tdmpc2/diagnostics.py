@@ -61,7 +61,7 @@ def episode_predictions(agent, steps: TensorDictBase) -> dict[str, np.ndarray]:
     z_next = model.encode(torch.cat(next_hiddens), task_vec)
     predicted_next = model.next(z, action, task_vec)
     rollout = z
-    for k in range(cfg.horizon):  # open loop from every start t: after k+1 steps it predicts z_next[t + k]
+    for k in range(min(cfg.horizon, num_steps)):  # open loop from every start t: after k+1 steps, z_next[t + k]
         rollout = model.next(rollout[: num_steps - k], action[k:], None if task_vec is None else task_vec[k:])
     terminal = model.predict_termination(predicted_next, task_vec)
     discount = float(agent.loss_module.discounts[task[0]])
@@ -75,7 +75,10 @@ def episode_predictions(agent, steps: TensorDictBase) -> dict[str, np.ndarray]:
         "reward": reward.numpy(),
         "predicted_reward": model.predict_reward(z, action, task_vec).reshape(-1).numpy(),
         "consistency": (predicted_next - z_next).pow(2).mean(-1).numpy(),
-        "consistency_horizon": (rollout - z_next[cfg.horizon - 1 :]).pow(2).mean(-1).numpy(),
+        # episodes shorter than the horizon have no open-loop prediction of that length
+        "consistency_horizon": (
+            (rollout - z_next[cfg.horizon - 1 :]).pow(2).mean(-1).numpy() if num_steps >= cfg.horizon else np.zeros(0)
+        ),
         "terminated": steps["next", "terminated"].float().reshape(-1).numpy(),
         "termination_probability": (
             np.full(num_steps, math.nan) if terminal is None else terminal.reshape(-1).numpy()
