@@ -166,8 +166,9 @@ class EvaluateStage(_EpisodeStage):
     section: ClassVar[str] = "evaluate"
     seed: int = 1_000_003
     #: Baselines evaluated beside the agents on the same episodes (`algos.baselines.BASELINES`): "random",
-    #: "push" (the best constant push, chosen on training episodes), the privileged "scripted" and "oracle".
-    baselines: tuple[str, ...] = ("random", "push")
+    #: "push" (the best constant push, chosen on training episodes), the privileged "scripted" and "oracle"
+    #: (the ceiling; on a CPU it costs about as much as the other agents' evaluations together).
+    baselines: tuple[str, ...] = ("random", "push", "oracle")
 
     def __post_init__(self) -> None:
         if isinstance(self.baselines, list | tuple):

@@ -29,4 +29,4 @@ pipeline:
   single_task: {algo: sac, total_steps: 2000, time_limit_s: null, overrides: []}
   collect: {episodes: 40, num_envs: 8, seed: 2024, checkpoint: best}
   multi_task: {algos: [sac, tdmpc2], total_steps: 6000, time_limit_s: null, store_recurrent_state: false}
-  evaluate: {episodes: 200, num_envs: 10, seed: 1000003, checkpoint: best, baselines: [random, push]}
+  evaluate: {episodes: 200, num_envs: 10, seed: 1000003, checkpoint: best, baselines: [random, push, oracle]}

@@ -35,4 +35,4 @@ pipeline:
   single_task: {algo: sac, total_steps: 150000, time_limit_s: 50, overrides: []}
   collect: {episodes: 50, num_envs: 50, seed: 2024, checkpoint: best}
   multi_task: {algos: [sac, tdmpc2], total_steps: 300000, time_limit_s: 200, store_recurrent_state: false}
-  evaluate: {episodes: 100, num_envs: 100, seed: 1000003, checkpoint: best, baselines: [random, push]}
+  evaluate: {episodes: 100, num_envs: 100, seed: 1000003, checkpoint: best, baselines: [random, push, oracle]}

@@ -40,4 +40,4 @@ pipeline:
     overrides:  # the paper: TD-MPC2's replay raised from 1e6 to 1e7 transitions
       sac: [replay.capacity=10000000, replay.storage=memmap]
       tdmpc2: [replay.capacity=10000000, replay.storage=memmap]
-  evaluate: {episodes: 250, num_envs: 50, seed: 1000003, checkpoint: best, baselines: [random, push]}
+  evaluate: {episodes: 250, num_envs: 50, seed: 1000003, checkpoint: best, baselines: [random, push, oracle]}
