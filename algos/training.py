@@ -88,7 +88,7 @@ class TrainSettings:
     #: (algos.replay.choose_replay_device)
     replay_device: str = "auto"
     store_recurrent_state: bool = True  # keep the LSTM state per step (R2D2 stored state + burn-in)
-    #: wall-clock seconds; the run then evaluates, checkpoints and stops
+    #: wall-clock seconds in the loop, counted over resumptions; the run then evaluates, checkpoints and stops
     time_limit_s: float | None = None
     seed: int = 0
 
@@ -150,6 +150,8 @@ class Counters:
     next_log_step: int = 0
     best_eval_success_rate: float = -1.0
     best_eval_path_ratio: float = -math.inf
+    #: wall-clock seconds spent in the loop, over every resumption (what `time_limit_s` limits)
+    train_seconds: float = 0.0
 
 
 def settings_from_config(cfg: dict[str, Any]) -> TrainSettings:
@@ -404,7 +406,7 @@ def train(cfg: dict[str, Any]) -> dict[str, Any]:
     last_eval: dict[str, dict[str, float]] = {}
     update_scalars: list[dict[str, float]] = []
     tick_time, tick_steps, tick_updates = time.monotonic(), counters.env_steps, counters.updates
-    start_time = tick_time
+    start_time = tick_time - counters.train_seconds  # a resumed run's clock goes on from its checkpoint
     try:
         for batch in collector:
             # collect -> store
@@ -427,7 +429,8 @@ def train(cfg: dict[str, Any]) -> dict[str, Any]:
                     counters.pending_updates -= 1.0
 
             # evaluate (deterministic, fixed episodes) and keep the best
-            out_of_time = settings.time_limit_s is not None and time.monotonic() - start_time >= settings.time_limit_s
+            counters.train_seconds = time.monotonic() - start_time
+            out_of_time = settings.time_limit_s is not None and counters.train_seconds >= settings.time_limit_s
             out_of_time = dp.broadcast_object(out_of_time)  # all ranks stop at the same batch (rank 0's clock)
             last_batch = counters.env_steps >= settings.total_steps or out_of_time
             if counters.env_steps >= counters.next_eval_step or last_batch:

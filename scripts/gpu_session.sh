@@ -17,6 +17,8 @@
 #   bash scripts/gpu_session.sh gpu_short    # the paper's protocol, short profile (one 10-min call)
 #   bash scripts/gpu_session.sh gpu_short algo.agent.compile=true algo.agent.compile_mode=reduce-overhead
 #                                            # the same with compiled updates (CUDA graphs)
+#   bash scripts/gpu_session.sh gpu_study    # the study in ~25 GPU minutes: three 10-min calls in a row, each
+#                                            # resuming the last (PIPELINE_LIMIT_S bounds each call's pipeline)
 #   bash scripts/gpu_session.sh mesh_walls   # mesh-wall queries next to the analytic field, and a simulator step (~2 min)
 #   bash scripts/gpu_session.sh sim_peak     # simulator only, sequential vs parallel paths to 65536 envs (~3 min)
 #   bash scripts/gpu_session.sh ceiling      # the privileged oracle, push, scripted and random on gpu_short's
@@ -57,7 +59,7 @@ sim_paths() {  # the simulator's three solver paths at 1, 4096 and 16384 environ
 }
 trap 'tar czf "$OUT/warp_cuda_cache.tgz" .warp_cuda_cache 2>/dev/null' EXIT
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | tee "$OUT/gpu.txt"
-stage=${1:?stage: probe | bench | profile | core | mini | bench_tdmpc2 | bench_compile | compile_probe | sac_speed | sac_a1 | ceiling | gpu_short | mesh_walls | sim_peak}
+stage=${1:?stage: probe | bench | profile | core | mini | bench_tdmpc2 | bench_compile | compile_probe | sac_speed | sac_a1 | ceiling | gpu_short | gpu_study | mesh_walls | sim_peak}
 shift
 case "$stage" in
   probe)
@@ -174,25 +176,25 @@ case "$stage" in
     timeout 200 python3 scripts/scripted_baseline.py --controller oracle --episodes 20 --patients all \
       --num-envs 20 --seed 1000003 --device cuda --json "$OUT/oracle_augmented.json" 2>&1 | quiet
     ;;
-  gpu_short)
+  gpu_short|gpu_study)  # the protocol: the 10-minute smoke, or the study in three calls (each resumes the last)
     load_kernels
     # A limit under the call's, so that whatever finished comes back; re-running this stage on the
     # same warm machine resumes the unfinished stage (the pipeline caches every stage).
-    timeout "${PIPELINE_LIMIT_S:-560}" python3 scripts/pipeline.py experiment=gpu_short \
-      hydra.run.dir="$RUNS/gpu_short" "$@" 2>&1 | quiet | tail -60
+    timeout "${PIPELINE_LIMIT_S:-560}" python3 scripts/pipeline.py experiment=$stage \
+      hydra.run.dir="$RUNS/$stage" "$@" 2>&1 | quiet | tail -60
     # The device brings back at most 8 files: the tables as they are, everything else in two archives
     # (the report and each stage's metrics and marker; the trained agents without optimiser state).
-    cp "$RUNS/gpu_short/report/table.md" "$OUT/table2.md" 2>/dev/null
-    cp "$RUNS/gpu_short/report/single_task/table.md" "$OUT/table1.md" 2>/dev/null
-    (cd "$RUNS/gpu_short" && { ls -d report pipeline.json 2>/dev/null; find . -name metrics.csv -o -name stage_done.json \
-      -o -name train.log; } | tar czf "$OUT/gpu_short_results.tgz" -T -) 2>/dev/null
+    cp "$RUNS/$stage/report/table.md" "$OUT/table2.md" 2>/dev/null
+    cp "$RUNS/$stage/report/single_task/table.md" "$OUT/table1.md" 2>/dev/null
+    (cd "$RUNS/$stage" && { ls -d report pipeline.json 2>/dev/null; find . -name metrics.csv -o -name stage_done.json \
+      -o -name train.log; } | tar czf "$OUT/${stage}_results.tgz" -T -) 2>/dev/null
     # The multi-task agents in half precision, one file each (all seven agents in float32 are ~100 MB,
     # over the device tool's 16 MiB per file).
-    python3 scripts/export_weights.py --pipeline "$RUNS/gpu_short" --out-dir /tmp/weights --half 2>&1 | tail -8
+    python3 scripts/export_weights.py --pipeline "$RUNS/$stage" --out-dir /tmp/weights --half 2>&1 | tail -8
     cp /tmp/weights/multi_task_*.pt "$OUT"/ 2>/dev/null
     ;;
   *)
-    echo "unknown stage '$stage'; valid: probe, bench, profile, core, mini, bench_tdmpc2, bench_compile, compile_probe, sac_speed, sac_a1, ceiling, gpu_short, mesh_walls, sim_peak" >&2
+    echo "unknown stage '$stage'; valid: probe, bench, profile, core, mini, bench_tdmpc2, bench_compile, compile_probe, sac_speed, sac_a1, ceiling, gpu_short, gpu_study, mesh_walls, sim_peak" >&2
     exit 2
     ;;
 esac

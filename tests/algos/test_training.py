@@ -140,6 +140,14 @@ def test_kill_minus_9_then_resume_keeps_counters_replay_and_optimiser(tmp_path):
     speed_steps = [r["env_steps"] for r in log if r["name"] == "speed/env_steps_per_s"]
     assert speed_steps == sorted(set(speed_steps)), f"log has repeated steps after resume: {speed_steps}"
 
+    # a wall-clock limit counts the time before the kill too: a resumed run already past it stops
+    # after one more batch (4 environments x 25 steps) instead of starting the limit afresh
+    spent = final["counters"]["train_seconds"]
+    assert spent > saved["counters"]["train_seconds"] > 0, f"loop clock {saved['counters']} -> {final['counters']}"
+    run_train(tmp_path, "resume=true", *overrides[2:], "training.total_steps=4000", f"training.time_limit_s={spent}")
+    extended = load_checkpoint(latest_path)["counters"]
+    assert extended["env_steps"] == 500, f"a run past its time limit went on to {extended['env_steps']} steps"
+
 
 @pytest.mark.parametrize(
     ("override", "message"),
