@@ -56,6 +56,21 @@ class TdMpc2Config(CompiledAgentSettings):
     reward_coef: float = 0.1
     value_coef: float = 0.1
     termination_coef: float = 1.0
+    #: Weight terminal transitions (a success, here) in the reward and termination losses by
+    #: (1 - r) / r, r the running share of terminal transitions in the loss windows (at most
+    #: `max_terminal_weight`), so that a rare success is not averaged away: a class-balanced BCE
+    #: (King & Zeng 2001's prior correction; `pos_weight` in torch) and the same for the reward head.
+    balance_terminals: bool = False
+    max_terminal_weight: float = 50.0
+    #: Also fit the reward head on every window step's encoded latent (depth 0) and the termination
+    #: head one dynamics step from it (depth 1, what the planner's first imagined step reads), besides
+    #: the latent rollout's (the official code's only). A slice's episode end sits at its window's last
+    #: step nearly always, so the rollout alone learns it only at the deepest, least weighted depth,
+    #: and its termination head learns depth, not success (BENCHMARKS.md, "Where the success signal was lost").
+    ground_heads: bool = False
+    #: A slice that ends its episode puts its window so that the last transition lands at any of
+    #: the H positions, uniformly, instead of always the last (deepest, least weighted) one.
+    spread_episode_ends: bool = False
     entropy_coef: float = 1e-4
     scale_tau: float = 0.01
     discount: float | None = None  # None: clip((L/5 - 1) / (L/5), discount_min, discount_max), L = episode_length
@@ -140,6 +155,10 @@ class TdMpc2Config(CompiledAgentSettings):
             ("max_std", 0 < self.min_std <= self.max_std, "0 < min_std <= max_std"),
             ("temperature", self.temperature > 0 and math.isfinite(self.temperature), "finite and > 0"),
             ("max_plan_envs", self.max_plan_envs >= 1, ">= 1"),
+            ("balance_terminals", isinstance(self.balance_terminals, bool), "true or false"),
+            ("ground_heads", isinstance(self.ground_heads, bool), "true or false"),
+            ("spread_episode_ends", isinstance(self.spread_episode_ends, bool), "true or false"),
+            ("max_terminal_weight", self.max_terminal_weight >= 1, ">= 1"),
         ]
         coefs = ("consistency_coef", "reward_coef", "value_coef", "termination_coef", "entropy_coef")
         checks += [(coef, getattr(self, coef) >= 0, ">= 0") for coef in coefs]

@@ -52,6 +52,25 @@ class RunningScale(nn.Module):
         return x / self.value
 
 
+class RunningRate(nn.Module):
+    """Exponential moving average of a batch's share of positive labels among its valid entries."""
+
+    def __init__(self, tau: float, initial: float = 0.05) -> None:
+        super().__init__()
+        self.tau = float(tau)
+        self.register_buffer("value", torch.full((), float(initial)))
+
+    @torch.no_grad()
+    def update(self, labels: torch.Tensor, valid: torch.Tensor) -> None:
+        share = (labels * valid).sum() / valid.sum().clamp_min(1.0)
+        self.value.lerp_(share.to(self.value.dtype), self.tau)
+
+    def weight(self, limit: float) -> torch.Tensor:
+        """(1 - rate) / rate, clamped to [1, limit]: a positive's weight that balances the classes."""
+        rate = self.value.clamp_min(1e-6)
+        return ((1.0 - rate) / rate).clamp(1.0, limit)
+
+
 class TdMpc2Loss(LossModule):
     """Loss terms for a [B, burn_in + horizon] batch of sub-trajectories.
 
@@ -77,6 +96,8 @@ class TdMpc2Loss(LossModule):
         self.register_buffer("discounts", discounts)
         self.register_buffer("rho_weights", cfg.rho ** torch.arange(cfg.horizon + 1, dtype=torch.float32))
         self.scale = RunningScale(cfg.scale_tau)
+        # only where used, so that checkpoints of runs without it keep their state dict
+        self.terminal_rate = RunningRate(cfg.scale_tau) if cfg.balance_terminals else None
 
     def _forward_value_estimator_keys(self, **kwargs) -> None:
         """TD-MPC2 computes its own TD targets; TorchRL value estimators do not apply."""
@@ -110,7 +131,14 @@ class TdMpc2Loss(LossModule):
         is_init = (
             torch.zeros_like(row_mask) if is_init is None else is_init.reshape(num_samples, num_rows).bool()
         )
-        start = (row_mask.sum(1) - horizon).clamp(0, burn_in)  # [B]
+        num_valid = row_mask.sum(1)
+        start = (num_valid - horizon).clamp(0, burn_in)  # [B]
+        if cfg.spread_episode_ends:  # a slice that ends its episode: the end at any window position
+            last = (num_valid - 1).clamp(min=0)
+            ends = self._gather(batch["next", "done"].reshape(num_samples, num_rows), last[:, None])[:, 0]
+            latest = torch.where(ends.bool(), last, start)
+            offset = (torch.rand(start.shape, device=device) * (latest - start + 1)).long()
+            start = torch.minimum(start + offset.clamp(max=horizon - 1), latest)
         steps = torch.arange(horizon, device=device)
         rows = (start[:, None] + steps).clamp(max=num_rows - 1)  # [B, H]
 
@@ -188,16 +216,32 @@ class TdMpc2Loss(LossModule):
 
         rho = self.rho_weights[:horizon]
         consistency = step_mean(F.mse_loss(zs[:, 1:], next_z, reduction="none").mean(-1), rho)
+        # terminal transitions (successes) weighted up to balance the classes, where asked
+        is_terminal = terminated.squeeze(-1)
+        class_weight = torch.ones_like(is_terminal)
+        if self.terminal_rate is not None:
+            self.terminal_rate.update(is_terminal, valid)
+            class_weight = 1.0 + is_terminal * (self.terminal_rate.weight(cfg.max_terminal_weight) - 1.0)
         reward_ce = soft_cross_entropy(reward_logits, reward, cfg.vmin, cfg.vmax, cfg.num_bins).squeeze(-1)
-        reward_loss = step_mean(reward_ce, rho)
+        reward_loss = step_mean(reward_ce * class_weight, rho)
+        if cfg.ground_heads:  # the same heads on every window step's own encoded latent (depth 0 and 1)
+            encoded = model.encode(window, task_steps)  # [B, H, L], with grad into the embedder
+            grounded_ce = soft_cross_entropy(
+                model.reward_logits(encoded, action, task_steps), reward, cfg.vmin, cfg.vmax, cfg.num_bins
+            ).squeeze(-1)
+            reward_loss = reward_loss + step_mean(grounded_ce * class_weight, torch.ones_like(rho))
         target = td_target.unsqueeze(0).expand(q_logits.shape[0], -1, -1, -1)
         value_ce = soft_cross_entropy(q_logits, target, cfg.vmin, cfg.vmax, cfg.num_bins).squeeze(-1).mean(0)
         value_loss = step_mean(value_ce, rho)
         termination = window.new_zeros(())
         if model.termination_head is not None:  # unweighted over the horizon, as the official code
             logit = model.termination_logit(zs[:, 1:], task_steps).squeeze(-1)
-            bce = F.binary_cross_entropy_with_logits(logit, terminated.squeeze(-1), reduction="none")
-            termination = step_mean(bce, torch.ones_like(rho))
+            bce = F.binary_cross_entropy_with_logits(logit, is_terminal, reduction="none")
+            termination = step_mean(bce * class_weight, torch.ones_like(rho))
+            if cfg.ground_heads:  # one dynamics step from every window step's encoded latent
+                logit = model.termination_logit(model.next(encoded, action, task_steps), task_steps).squeeze(-1)
+                bce = F.binary_cross_entropy_with_logits(logit, is_terminal, reduction="none")
+                termination = termination + step_mean(bce * class_weight, torch.ones_like(rho))
         pi_loss, pi_info = self._policy_loss(zs.detach(), task, valid)
         return TensorDict(
             {

@@ -103,8 +103,13 @@ def test_action_mask_zeroes_dims_and_scales_entropy():
     assert torch.allclose(ratio, expected, rtol=1e-4), f"entropy scale {ratio[:3]}, expected {expected[:3]}"
 
 
-def test_termination_enters_td_target_and_head_learns_it():
-    cfg = tiny_config(burn_in=0, horizon=1)
+ALL_SWITCHES = {"balance_terminals": True, "ground_heads": True, "spread_episode_ends": True}
+
+
+@pytest.mark.parametrize("switches", [{}, ALL_SWITCHES], ids=["default", "all"])
+def test_termination_enters_td_target_and_head_learns_it(switches):
+    """Also with the A/B switches of BENCHMARKS.md's "Where the success signal was lost" on."""
+    cfg = tiny_config(burn_in=0, horizon=1, **switches)
     agent = TdMpc2Agent(cfg, OBS, ACT, TASKS)
     batch = toy_batch(cfg, num=64)
     terminated = torch.zeros(64, 1, 1, dtype=torch.bool)
@@ -158,3 +163,27 @@ def test_window_masks_after_done_and_padding_and_short_episodes():
     rows, _, _, valid = agent.loss_module._window(batch)
     assert rows.tolist() == [[2, 3, 4], [1, 2, 3], [0, 1, 2]], f"window rows {rows.tolist()}"
     assert valid.tolist() == [[1, 1, 0], [1, 1, 1], [1, 1, 0]], f"valid transitions {valid.tolist()}"
+
+
+@pytest.mark.parametrize("spread", [False, True])
+def test_episode_ends_land_at_every_window_position_when_spread(spread):
+    """A slice that ends its episode puts that end at the window's last position, or (spread) at any."""
+    cfg = tiny_config(burn_in=2, horizon=3, spread_episode_ends=spread)
+    agent = TdMpc2Agent(cfg, OBS, ACT, TASKS)
+    batch = toy_batch(cfg, num=600)
+    batch["next", "done"][:] = False
+    batch.set(("collector", "mask"), torch.ones(600, 5, dtype=torch.bool))
+    batch["collector", "mask"][:300, 4] = False  # samples 0-299: a 4-row slice ending its episode
+    batch["next", "done"][:300, 3] = True
+    torch.manual_seed(0)
+    rows, _, _, valid = agent.loss_module._window(batch)
+    position = (rows[:300] == 3).float().argmax(1)  # where the episode's end sits in the window
+    counts = torch.bincount(position, minlength=3).tolist()
+    if spread:
+        assert min(counts) >= 70, f"episode ends per window position {counts}, expected ~100 each"
+    else:
+        assert counts == [0, 0, 300], f"episode ends per window position {counts}, expected all last"
+    ends = valid[:300].gather(1, position[:, None])
+    assert bool((ends == 1).all()), "an episode's end fell out of the valid transitions"
+    assert bool((valid[:300].sum(1) == position + 1).all()), "transitions after the episode's end are valid"
+    assert rows[300:].tolist() == [[2, 3, 4]] * 300, "slices that do not end an episode moved"
