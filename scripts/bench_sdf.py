@@ -158,7 +158,7 @@ def timed_launch(kernel, inputs, shape, device, repeats: int) -> tuple[float, np
 def bench_mesh(args, device) -> int:
     """The mesh-wall comparison of the module docstring."""
     patient = Vasculature.load_json(args.mesh)
-    lumen = load_lumen_mesh(patient)
+    lumen = load_lumen_mesh(patient, device=device)
     curves = Vasculature(patient.name, dict(patient.vessels), source=patient.source)
     rng = np.random.default_rng(args.seed)
     start = time.perf_counter()

@@ -205,25 +205,27 @@ def cap_open_outlets(vertices: np.ndarray, faces: np.ndarray, source: str = "<me
 
 
 # --------------------------------------------------------------------------- patient meshes
-def load_lumen_mesh(vasculature: Vasculature) -> LumenMesh:
+def load_lumen_mesh(vasculature: Vasculature, device=None) -> LumenMesh:
     """The checked, capped wall mesh of a vasculature with `wall_mesh`, remembered by content.
 
     Raises `VasculatureError` for a bad file (see `read_mesh_file`) and for a mesh that does not
-    enclose the centerlines (see `check_encloses`).
+    enclose the centerlines (see `check_encloses`). The enclosure check is a Warp launch on
+    `device` (Warp's default when None): pass the device the field is built for, since a GPU
+    machine may have no CPU compiler. The product is host arrays, the same on every device.
     """
     if vasculature.wall_mesh is None:
         raise ValueError(f"{vasculature.source}: vasculature {vasculature.name!r} has no wall_mesh")
-    return derived("wall_mesh", vasculature, (), lambda: _build_lumen_mesh(vasculature))
+    return derived("wall_mesh", vasculature, (), lambda: _build_lumen_mesh(vasculature, device))
 
 
-def check_wall_mesh(mesh_path: str | Path, vasculature: Vasculature) -> None:
+def check_wall_mesh(mesh_path: str | Path, vasculature: Vasculature, device=None) -> None:
     """Raise `VasculatureError` unless `mesh_path` is a readable lumen mesh enclosing `vasculature`'s
     centerlines (what `scripts/import_patient.py --mesh` checks before writing anything)."""
     candidate = dataclasses.replace(vasculature, wall_mesh=Path(mesh_path))
-    _build_lumen_mesh(candidate)
+    _build_lumen_mesh(candidate, device)
 
 
-def _build_lumen_mesh(vasculature: Vasculature) -> LumenMesh:
+def _build_lumen_mesh(vasculature: Vasculature, device) -> LumenMesh:
     path = vasculature.wall_mesh
     vertices, faces = read_mesh_file(path)
     surface = trimesh.Trimesh(vertices, faces, process=False)
@@ -235,7 +237,7 @@ def _build_lumen_mesh(vasculature: Vasculature) -> LumenMesh:
     if mesh.volume < 0.0:  # inward wound: the winding number would call the lumen outside
         faces = faces[:, ::-1].copy()
     lumen = LumenMesh(vasculature.name, str(path), vertices, faces, caps)
-    check_encloses(vasculature, lumen)
+    check_encloses(vasculature, lumen, device=device)
     return lumen
 
 
@@ -252,8 +254,11 @@ def _centerline_samples(vasculature: Vasculature) -> tuple[np.ndarray, np.ndarra
     return np.concatenate(points), np.concatenate(owner), np.concatenate(arcs)
 
 
-def check_encloses(vasculature: Vasculature, lumen: LumenMesh, device: str = "cpu") -> None:
-    """Raise `VasculatureError` if a centerline leaves the mesh: vessel, arc (mm), point, likely cause."""
+def check_encloses(vasculature: Vasculature, lumen: LumenMesh, device=None) -> None:
+    """Raise `VasculatureError` if a centerline leaves the mesh: vessel, arc (mm), point, likely cause.
+
+    The distances are a Warp launch on `device` (Warp's default when None).
+    """
     points, owner, arcs = _centerline_samples(vasculature)
     distance = mesh_signed_distance(lumen, points, device=device)
     outside = distance > ENCLOSURE_TOLERANCE_MM
@@ -289,7 +294,7 @@ def _band_mm() -> float:
     return DEFAULT_BAND_MM
 
 
-def mesh_signed_distance(lumen: LumenMesh, points_mm, scale=(1.0, 1.0), device: str = "cpu"):
+def mesh_signed_distance(lumen: LumenMesh, points_mm, scale=(1.0, 1.0), device=None):
     """Signed distance (N,) mm to the wall of `lumen` scaled by S = diag(w, w, h), via the Warp kernel.
 
     Negative inside, clamped to +`envs.anatomy.sdf.DEFAULT_BAND_MM`. Builds a one-patient field

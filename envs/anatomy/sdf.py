@@ -717,7 +717,7 @@ def build_sdf_field(
     if not vasculatures:
         raise ValueError("build_sdf_field needs at least one vasculature")
     primitives = [
-        load_lumen_mesh(v)
+        load_lumen_mesh(v, device=device)
         if v.wall_mesh is not None
         else lumen_primitives(v, blend_factor=blend_factor, simplify_tolerance_mm=simplify_tolerance_mm)
         for v in vasculatures

@@ -311,3 +311,34 @@ def test_scaled_copy_of_a_mesh_patient_is_refused_and_bounds_cover_the_mesh(pati
         patient.scaled(1.1, 0.9)
     lo, hi = patient.bounds_mm()
     assert np.all(lo <= lumen.vertices.min(axis=0)) and np.all(hi >= lumen.vertices.max(axis=0))
+
+
+# --------------------------------------------------------------------------- device
+def test_enclosure_check_launches_on_the_device_the_field_is_built_for(monkeypatch, patient):
+    """Issue 31: on a GPU machine without a CPU compiler, a launch hard-coded to "cpu" fails.
+
+    The device is passed as a Warp `Device` object, so a launch that ignored it and used the
+    string "cpu" is told apart from one that got it, on the CPU alone.
+    """
+    import warp as wp
+
+    from envs.anatomy import derived, mesh_walls
+
+    device = wp.get_device(DEVICE)
+    seen = []
+    real = mesh_walls.mesh_signed_distance
+
+    def recording(lumen, points_mm, scale=(1.0, 1.0), device=None):
+        seen.append(device)
+        return real(lumen, points_mm, scale, device=device)
+
+    monkeypatch.setattr(mesh_walls, "mesh_signed_distance", recording)
+    derived.clear()  # the checked mesh is remembered: force the check to run again
+    try:
+        build_sdf_field([patient], device=device)
+        assert seen and all(d is device for d in seen), f"enclosure check launched on {seen}, not {device}"
+        seen.clear()
+        mesh_walls.check_wall_mesh(patient.wall_mesh, patient, device=device)
+        assert seen and all(d is device for d in seen), f"check_wall_mesh launched on {seen}, not {device}"
+    finally:
+        derived.clear()
