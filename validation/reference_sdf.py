@@ -9,7 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from envs.anatomy.sdf import LumenPrimitives, round_cone_distance_np
+from envs.anatomy.field_data import LumenPrimitives
+from envs.anatomy.sdf import round_cone_distance_np
 from kernels.sdf import RIM_MAX_STEP, RIM_STARTS, RIM_STEPS, RIM_TOLERANCE_MM
 
 

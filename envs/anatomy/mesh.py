@@ -30,6 +30,7 @@ import numpy as np
 import trimesh
 from skimage.measure import marching_cubes
 
+from envs.anatomy.mesh_walls import lumen_bounds_mm
 from envs.anatomy.sdf import DEFAULT_BLEND_FACTOR, DEFAULT_SIMPLIFY_TOLERANCE_MM, build_sdf_field
 from envs.anatomy.vasculature import Vasculature
 from envs.io_utils import atomic_write_bytes
@@ -81,7 +82,7 @@ def lumen_surface_mesh(
             out[i : i + _QUERY_BATCH], _ = field.query(points[i : i + _QUERY_BATCH], 0, (1.0, 1.0))
         return out
 
-    lo, hi = vasculature.bounds_mm()
+    lo, hi = lumen_bounds_mm(vasculature, device=device)
     origin = lo - 2.0 * voxel_mm
     tiles = np.ceil((hi + 2.0 * voxel_mm - origin) / (voxel_mm * TILE_SAMPLES)).astype(np.int64) + 1
     tile_ijk = np.stack(np.meshgrid(*[np.arange(n) for n in tiles], indexing="ij"), axis=-1).reshape(-1, 3)

@@ -38,13 +38,13 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import trimesh
 
 from envs.anatomy.derived import derived
+from envs.anatomy.field_data import DEFAULT_BAND_MM, LumenMesh, single_mesh_field
 from envs.anatomy.vasculature import Vasculature, VasculatureError
 
 #: File suffixes a lumen mesh may have, and the reader of each.
@@ -61,24 +61,6 @@ _FRAME_GUESSES = (
     ("the mesh in m, not mm (a factor of 1000)", np.eye(3) * 1e-3),
     ("the centerlines in cm, not mm", np.eye(3) * 10.0),
 )
-
-
-@dataclass(frozen=True)
-class LumenMesh:
-    """A closed, outward-wound lumen surface (unscaled mm), ready for `kernels.sdf`.
-
-    `vertices` (V, 3) float64, `faces` (F, 3) int64; `num_caps` outlets were closed by fans
-    (`cap_open_outlets`); `source` is the file it came from.
-    """
-
-    name: str
-    source: str
-    vertices: np.ndarray
-    faces: np.ndarray
-    num_caps: int
-
-    def bounds_mm(self) -> tuple[np.ndarray, np.ndarray]:
-        return self.vertices.min(axis=0), self.vertices.max(axis=0)
 
 
 # --------------------------------------------------------------------------- reading
@@ -218,6 +200,15 @@ def load_lumen_mesh(vasculature: Vasculature, device=None) -> LumenMesh:
     return derived("wall_mesh", vasculature, (), lambda: _build_lumen_mesh(vasculature, device))
 
 
+def lumen_bounds_mm(vasculature: Vasculature, device=None) -> tuple[np.ndarray, np.ndarray]:
+    """Axis-aligned bounding box of the lumen: the centerlines inflated by their radii, and the wall mesh."""
+    lo, hi = vasculature.bounds_mm()
+    if vasculature.wall_mesh is not None:
+        mesh_lo, mesh_hi = load_lumen_mesh(vasculature, device=device).bounds_mm()
+        lo, hi = np.minimum(lo, mesh_lo), np.maximum(hi, mesh_hi)
+    return lo, hi
+
+
 def check_wall_mesh(mesh_path: str | Path, vasculature: Vasculature, device=None) -> None:
     """Raise `VasculatureError` unless `mesh_path` is a readable lumen mesh enclosing `vasculature`'s
     centerlines (what `scripts/import_patient.py --mesh` checks before writing anything)."""
@@ -278,8 +269,8 @@ def check_encloses(vasculature: Vasculature, lumen: LumenMesh, device=None) -> N
         if np.mean(moved <= ENCLOSURE_TOLERANCE_MM) > 0.95:
             hint = f"the mesh does enclose them if {description}"
             break
-    # The field is clamped at the band (`envs.anatomy.sdf.DEFAULT_BAND_MM`).
-    depth = f"{distance[i]:.2f} mm" if distance[i] < _band_mm() - 1e-3 else f"at least {_band_mm():g} mm"
+    # The field is clamped at the band.
+    depth = f"{distance[i]:.2f} mm" if distance[i] < DEFAULT_BAND_MM - 1e-3 else f"at least {DEFAULT_BAND_MM:g} mm"
     raise VasculatureError(
         f"{vasculature.source}: wall mesh {lumen.source} does not enclose the centerline of vessel {vessel!r}: "
         f"it leaves the mesh at arc {arcs[i]:.1f} mm of {length:.1f} mm, point {np.round(points[i], 2).tolist()} "
@@ -288,25 +279,15 @@ def check_encloses(vasculature: Vasculature, lumen: LumenMesh, device=None) -> N
     )
 
 
-def _band_mm() -> float:
-    from envs.anatomy.sdf import DEFAULT_BAND_MM  # sdf imports this module
-
-    return DEFAULT_BAND_MM
-
-
 def mesh_signed_distance(lumen: LumenMesh, points_mm, scale=(1.0, 1.0), device=None):
     """Signed distance (N,) mm to the wall of `lumen` scaled by S = diag(w, w, h), via the Warp kernel.
 
-    Negative inside, clamped to +`envs.anatomy.sdf.DEFAULT_BAND_MM`. Builds a one-patient field
-    per call: for checks and tests; the simulator uses `envs.anatomy.sdf.build_sdf_field`.
+    Negative inside, clamped to +`envs.anatomy.field_data.DEFAULT_BAND_MM`. Builds a one-patient
+    field per call (`single_mesh_field`) on `device`: for checks and tests; the simulator uses
+    `envs.anatomy.sdf.build_sdf_field`.
     """
-    from envs.anatomy.sdf import DEFAULT_BAND_MM, build_field_data  # sdf imports this module
-    from kernels.sdf import SignedDistanceField
-
-    w, h = scale
-    data = build_field_data([lumen], width_range=(w, w), height_range=(h, h), band_mm=DEFAULT_BAND_MM)
-    field = SignedDistanceField(data, device=device)
-    distance, _ = field.query(np.asarray(points_mm, dtype=np.float64), 0, (w, h))
+    field = single_mesh_field(lumen, scale, device=device)
+    distance, _ = field.query(np.asarray(points_mm, dtype=np.float64), 0, scale)
     return distance
 
 

@@ -446,16 +446,14 @@ class Vasculature:
         return float(sum(v.length_mm for v in self.vessels.values()))
 
     def bounds_mm(self) -> tuple[np.ndarray, np.ndarray]:
-        """Axis-aligned bounding box of the lumen (centerlines inflated by their radii, and the wall mesh)."""
+        """Axis-aligned bounding box of the centerlines inflated by their radii.
+
+        A wall mesh may reach past it; `envs.anatomy.mesh_walls.lumen_bounds_mm` covers both
+        (the data class does not read the mesh, so that it imports none of its consumers).
+        """
         pts = np.concatenate([v.points_mm for v in self.vessels.values()])
         rad = np.concatenate([v.radii_mm for v in self.vessels.values()])
-        lo, hi = (pts - rad[:, None]).min(axis=0), (pts + rad[:, None]).max(axis=0)
-        if self.wall_mesh is not None:
-            from envs.anatomy.mesh_walls import load_lumen_mesh  # it builds on this module
-
-            mesh_lo, mesh_hi = load_lumen_mesh(self).bounds_mm()
-            lo, hi = np.minimum(lo, mesh_lo), np.maximum(hi, mesh_hi)
-        return lo, hi
+        return (pts - rad[:, None]).min(axis=0), (pts + rad[:, None]).max(axis=0)
 
     # ----------------------------------------------------------------- serialisation
     def to_dict(self, relative_to: Path | None = None) -> dict:

@@ -16,11 +16,12 @@ import numpy as np
 import pytest
 import trimesh
 
+from envs.anatomy.field_data import LumenMesh
 from envs.anatomy.mesh_walls import (
     ENCLOSURE_TOLERANCE_MM,
-    LumenMesh,
     cap_open_outlets,
     load_lumen_mesh,
+    lumen_bounds_mm,
     mesh_signed_distance,
     read_mesh_file,
     reference_signed_distance,
@@ -309,7 +310,7 @@ def test_inconsistent_and_inward_winding_is_repaired(tmp_path, patient, lumen):
 def test_scaled_copy_of_a_mesh_patient_is_refused_and_bounds_cover_the_mesh(patient, lumen):
     with pytest.raises(VasculatureError, match="cannot scale the wall mesh"):
         patient.scaled(1.1, 0.9)
-    lo, hi = patient.bounds_mm()
+    lo, hi = lumen_bounds_mm(patient)
     assert np.all(lo <= lumen.vertices.min(axis=0)) and np.all(hi >= lumen.vertices.max(axis=0))
 
 
