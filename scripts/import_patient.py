@@ -1,7 +1,7 @@
 """Import a 3D Slicer / VMTK centerline export as a ThromboNav patient file.
 
     python scripts/import_patient.py FOLDER --out patient.json [--names map.yaml] [--mesh lumen.stl]
-                                     [--root VESSEL] [--figure tree.png]
+                                     [--root VESSEL] [--figure tree.png] [--clip-to-mesh]
 
 FOLDER is what Slicer's Extract Centerline module leaves (a folder of `*.mrk.json` curves, or one
 such file, or a `.vtp` centerline model; see `envs.anatomy.loaders`). The script
@@ -18,7 +18,9 @@ such file, or a `.vtp` centerline model; see `envs.anatomy.loaders`). The script
    the statistics (arch type, branching, tortuosity where defined, each vessel's length and
    radius range, and why a descriptor is missing), and writes the patient JSON atomically;
    with `--mesh`, the lumen mesh is first copied atomically next to it (`<stem>.lumen<ext>`)
-   and recorded as its `wall_mesh`.
+   and recorded as its `wall_mesh`; with `--clip-to-mesh` as well, the centerlines are first
+   clipped to the mesh (`envs.anatomy.mesh_clip`), every change printed and recorded in the
+   patient's metadata.
 
 Everything is checked before anything is written, and a failure removes what this run wrote,
 so no half-written patient is left. Exit status: 0 written, 1 invalid input (the message names
@@ -167,6 +169,7 @@ def import_patient(
     mesh: Path | None = None,
     root: str | None = None,
     check_mesh: MeshCheck | None = None,
+    clip_to_mesh: bool = False,
 ) -> Vasculature:
     """Load `source`, check the mesh with `check_mesh` (if both are given), then write `out`.
 
@@ -176,7 +179,9 @@ def import_patient(
     out = Path(out)
     if out.suffix.lower() != ".json" or out.name.lower().endswith(".mrk.json"):
         raise VasculatureError(f"--out {out}: the patient file must end in .json (and not .mrk.json)")
-    vasculature = load_vasculature(source, names=names, root=root, name=out.stem)
+    if clip_to_mesh and mesh is None:
+        raise VasculatureError("--clip-to-mesh needs --mesh: the lumen mesh to clip the centerlines to")
+    vasculature = load_vasculature(source, names=names, root=root, name=out.stem, mesh=mesh, clip_to_mesh=clip_to_mesh)
     if mesh is None:
         vasculature.save_json(out)
         return vasculature
@@ -206,6 +211,12 @@ def main(argv: list[str] | None = None, check_mesh: MeshCheck | None = None) -> 
     parser.add_argument("--names", type=Path, help="label map (.yaml, .yml or .json): curve name -> vessel")
     parser.add_argument("--mesh", type=Path, help="lumen surface mesh, copied next to --out as its wall")
     parser.add_argument("--root", help="root vessel when there is no right_common_femoral")
+    parser.add_argument(
+        "--clip-to-mesh",
+        action="store_true",
+        help="cut distal centerlines that run past the mesh a safe margin inside it, drop mostly-outside "
+        "extra vessels, print and record each change (envs.anatomy.mesh_clip)",
+    )
     parser.add_argument("--figure", type=Path, help="tree drawing (default: <out stem>.tree.png beside --out)")
     args = parser.parse_args(argv)
     check_mesh = check_mesh or check_wall_mesh
@@ -231,7 +242,13 @@ def main(argv: list[str] | None = None, check_mesh: MeshCheck | None = None) -> 
         else:
             load_label_map(args.names)  # report a bad map before the tree is inferred
         vasculature = import_patient(
-            args.source, args.out, names=args.names, mesh=args.mesh, root=args.root, check_mesh=check_mesh
+            args.source,
+            args.out,
+            names=args.names,
+            mesh=args.mesh,
+            root=args.root,
+            check_mesh=check_mesh,
+            clip_to_mesh=args.clip_to_mesh,
         )
     except VasculatureError as err:
         print(f"error: {err}", file=sys.stderr)

@@ -228,6 +228,9 @@ def load_vasculature(
     coordinate_system: str | None = None,
     units: str | None = None,
     names: Mapping[str, str] | str | Path | None = None,
+    mesh: str | Path | None = None,
+    clip_to_mesh: bool = False,
+    device=None,
 ) -> Vasculature:
     """Load a vasculature from our JSON, a Slicer `.mrk.json` (file or folder) or a `.vtp` centerline model.
 
@@ -241,6 +244,11 @@ def load_vasculature(
     - `names`: a label map (markups, vtp only), see `apply_label_map`: a dict, or a JSON or
       YAML file, from curve name (or file name) to vessel name. Mapping several curves to one
       vessel merges them, in the order they continue each other.
+    - `clip_to_mesh`: clip the centerlines to the lumen mesh `mesh` (or, for our JSON, its
+      `wall_mesh`), see `envs.anatomy.mesh_clip`: distal ends past the mesh are cut a safe margin
+      inside it and mostly-outside extra vessels dropped; each change is printed and recorded in
+      `metadata["clip_to_mesh"]`. `device` is the Warp device of the distance query. `mesh` alone
+      only names the mesh to clip to (it is not recorded as the wall; `import_patient.py` does that).
 
     Curves whose name gives no canonical vessel (`own_vessel_name`) and that the map does not
     name stay in the tree as extra vessels named after the curve. The `.vtp` structure accepted
@@ -268,14 +276,37 @@ def load_vasculature(
             vasculature = Vasculature.from_dict(data, source=str(path))
             if name is not None:
                 vasculature.name = name
-            return vasculature
+            return _clipped(vasculature, mesh, clip_to_mesh, device)
     curves, metadata = read_curves(path, coordinate_system=coordinate_system, units=units)
     if names is not None:
         label_map, map_source = load_label_map(names, where=f"{path}: label map")
         curves = apply_label_map(curves, label_map, map_source=map_source, source=str(path))
         metadata["label_map"] = map_source
     check_plausible_units(curves, str(path))
-    return vasculature_from_curves(curves, name=label, source=str(path), root=root, metadata=metadata)
+    vasculature = vasculature_from_curves(curves, name=label, source=str(path), root=root, metadata=metadata)
+    return _clipped(vasculature, mesh, clip_to_mesh, device)
+
+
+def _clipped(vasculature: Vasculature, mesh, clip_to_mesh: bool, device) -> Vasculature:
+    """`vasculature`, clipped to its lumen mesh if asked (`envs.anatomy.mesh_clip`), the changes printed."""
+    if not isinstance(clip_to_mesh, bool):
+        raise VasculatureError(f"{vasculature.source}: clip_to_mesh must be True or False, got {clip_to_mesh!r}")
+    if not clip_to_mesh:
+        return vasculature
+    mesh = mesh if mesh is not None else vasculature.wall_mesh
+    if mesh is None:
+        raise VasculatureError(
+            f"{vasculature.source}: clip_to_mesh needs a lumen mesh; valid: pass mesh=FILE (--mesh), or a patient "
+            "JSON with a wall_mesh"
+        )
+    # Imported here: the mesh modules (trimesh, Warp) load only for a clip, and build on this one.
+    from envs.anatomy.mesh_clip import clip_to_mesh as clip
+    from envs.anatomy.mesh_clip import default_margin_mm, format_clip_report
+    from envs.anatomy.mesh_walls import closed_lumen_mesh
+
+    clipped, changes = clip(vasculature, closed_lumen_mesh(mesh, vasculature.name), device=device)
+    print(format_clip_report(changes, default_margin_mm()))
+    return clipped
 
 
 # --------------------------------------------------------------------------- label maps

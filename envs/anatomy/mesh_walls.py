@@ -217,7 +217,14 @@ def check_wall_mesh(mesh_path: str | Path, vasculature: Vasculature, device=None
 
 
 def _build_lumen_mesh(vasculature: Vasculature, device) -> LumenMesh:
-    path = vasculature.wall_mesh
+    lumen = closed_lumen_mesh(vasculature.wall_mesh, vasculature.name)
+    check_encloses(vasculature, lumen, device=device)
+    return lumen
+
+
+def closed_lumen_mesh(path: str | Path, name: str) -> LumenMesh:
+    """The mesh file read, wound consistently outwards and with its open outlets capped; not checked
+    against any centerline (`load_lumen_mesh` does that; `envs.anatomy.mesh_clip` clips to it)."""
     vertices, faces = read_mesh_file(path)
     surface = trimesh.Trimesh(vertices, faces, process=False)
     if not surface.is_winding_consistent:  # a flipped face would make its edges look open
@@ -227,12 +234,10 @@ def _build_lumen_mesh(vasculature: Vasculature, device) -> LumenMesh:
     mesh = trimesh.Trimesh(vertices, faces, process=False)
     if mesh.volume < 0.0:  # inward wound: the winding number would call the lumen outside
         faces = faces[:, ::-1].copy()
-    lumen = LumenMesh(vasculature.name, str(path), vertices, faces, caps)
-    check_encloses(vasculature, lumen, device=device)
-    return lumen
+    return LumenMesh(name, str(path), vertices, faces, caps)
 
 
-def _centerline_samples(vasculature: Vasculature) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def centerline_samples(vasculature: Vasculature) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Points every ENCLOSURE_STEP_MM along each vessel: (points, vessel index, arc mm)."""
     points, owner, arcs = [], [], []
     for k, vessel in enumerate(vasculature.vessels.values()):
@@ -250,7 +255,7 @@ def check_encloses(vasculature: Vasculature, lumen: LumenMesh, device=None) -> N
 
     The distances are a Warp launch on `device` (Warp's default when None).
     """
-    points, owner, arcs = _centerline_samples(vasculature)
+    points, owner, arcs = centerline_samples(vasculature)
     distance = mesh_signed_distance(lumen, points, device=device)
     outside = distance > ENCLOSURE_TOLERANCE_MM
     if not np.any(outside):
