@@ -55,9 +55,10 @@ the winning term: the nearest ball's, or the direction to the rim point.
 Mesh patients. A patient whose `Vasculature.wall_mesh` names a lumen mesh has no segments; its
 `patient_mesh` entry is the id of a `wp.Mesh` of the closed, outward-wound surface that
 `envs.anatomy.mesh_walls` makes, and `sdf_eval` hands its queries to `mesh_sdf_eval` (nearest
-point from the BVH, winding-number sign, exact scaled distance within `mesh_exact_band_mm`). The
-analytic patients of the same batch take the same code path as before, bit for bit. Why direct
-mesh queries rather than a grid of their values: BENCHMARKS.md, "Mesh walls".
+point from the BVH within a narrow band of `mesh_band_mm`, exact scaled distance inside it, the
+band's value with the right sign beyond it). The analytic patients of the same batch take the same
+code path as before, bit for bit. Why direct mesh queries rather than a grid of their values, and
+why the narrow band: BENCHMARKS.md, "Mesh walls".
 
 Design choices (analytic field rather than a baked `wp.Volume`, rolling ball rather than a smooth
 min): docs/design.md. Units are millimetres. Coordinates are in the patient frame (+z cranial,
@@ -85,6 +86,10 @@ _CELLS_PER_BLOCK = wp.constant(CELLS_PER_BLOCK)
 _SLOT_BITS = wp.constant(SLOT_BITS)
 _SLOT_MASK = wp.constant(NUM_SLOTS - 1)
 _FAR = wp.constant(1.0e30)
+#: Default narrow band of a mesh wall (scaled mm): within it the field is exact, beyond it it is
+#: +-MESH_BAND_MM (`mesh_sdf_eval`). 2 mm covers the accuracy checks (within 2 mm of the wall)
+#: and leaves a device node of radius up to 1 mm 1 mm of provable clearance for the solver's skip.
+MESH_BAND_MM = 2.0
 #: Rim search (see `_fillet_rim_point`): start points, Gauss-Newton steps from each, the largest
 #: step (in offset-ball radii) and the convergence tolerance (mm per mm of radius). The host
 #: twin in `envs.anatomy.sdf` uses the same numbers.
@@ -119,8 +124,7 @@ class SdfField:
     patient_mesh: wp.array(dtype=wp.uint64)
     cell_mm: wp.float32
     band_mm: wp.float32
-    mesh_max_dist_mm: wp.float32
-    mesh_exact_band_mm: wp.float32
+    mesh_band_mm: wp.float32
     log_aspect_min: wp.float32
     aspect_bins_per_log: wp.float32
     num_aspect_bins: wp.int32
@@ -364,45 +368,87 @@ def closest_point_on_triangle(p: wp.vec3, a: wp.vec3, b: wp.vec3, c: wp.vec3) ->
 
 
 @wp.func
+def _mesh_side_by_rays(mesh: wp.uint64, q: wp.vec3) -> float:
+    """-1 if q is inside the closed, outward-wound mesh, +1 outside.
+
+    Three rays along +x, +y and +z each vote "inside" when the first face they hit is hit from
+    behind; two votes decide. The same test as Warp's own ray-tracing sign (what
+    `mesh_query_point_sign_winding_number` falls back to for a mesh built without winding-number
+    support), but with no nearest-point search: what a node with no wall within the band needs.
+    """
+    votes = wp.int32(0)
+    hit = wp.mesh_query_ray(mesh, q, wp.vec3(1.0, 0.0, 0.0), _FAR)
+    if hit.result and hit.sign < 0.0:
+        votes += 1
+    hit = wp.mesh_query_ray(mesh, q, wp.vec3(0.0, 1.0, 0.0), _FAR)
+    if hit.result and hit.sign < 0.0:
+        votes += 1
+    hit = wp.mesh_query_ray(mesh, q, wp.vec3(0.0, 0.0, 1.0), _FAR)
+    if hit.result and hit.sign < 0.0:
+        votes += 1
+    if votes >= 2:
+        return -1.0
+    return 1.0
+
+
+@wp.func
 def mesh_sdf_eval(field: SdfField, mesh: wp.uint64, scale_w: float, scale_h: float, p: wp.vec3) -> wp.vec4:
     """`sdf_eval` for a patient whose wall is a triangle mesh (unscaled mm, outward wound).
 
-    The nearest point comes from the mesh's BVH (`wp.mesh_query_point_sign_winding_number`); the
-    sign from the generalised winding number (Jacobson et al. 2013, "Robust inside-outside
-    segmentation using generalized winding numbers", ACM TOG 32(4)), which stays right near
-    small defects and open ends.
+    Narrow band. The field is exact within `mesh_band_mm` (scaled mm, B) of the wall and is
+    sign * B beyond it: a clamped signed distance, continuous, whose magnitude never exceeds the
+    true distance. So the rod solver's Lipschitz skip (`query_walls`) stays safe: a node deep in
+    the lumen reads a clearance that is a lower bound, and is queried again before it can touch.
+    Why: the nearest-point search costs about as many triangle tests as there are triangles
+    within the distance it finds, so a node near the axis of a vessel costs several times a node
+    near its wall (BENCHMARKS.md, "Mesh walls"); capping the search radius at B bounds that.
 
-    Scaling by S = diag(w, w, h), q = S^-1 p, foot f of q on the unscaled mesh. For w = h the
-    distance is w times the unscaled one, exactly. Otherwise S f is a point of the scaled wall,
-    so r = |p - S f| bounds the scaled distance. Within `mesh_exact_band_mm` of the wall (r at
-    most that) the scaled distance is computed exactly: every triangle whose box meets the
-    unscaled box q +- (r/w, r/w, r/h), which holds the scaled ball of radius r, is scaled and
-    its nearest point found (`closest_point_on_triangle`). Beyond the band, the first-order
-    value d0 / |S^-1 g| with normal normalize(S^-1 g) (g the unit gradient at q; exact for a
-    plane) is used: there only the sign and a rough depth matter.
+    Scaling by S = diag(w, w, h), q = S^-1 p. A wall point within scaled distance B of p is
+    within B / min(w, h) of q, so the BVH search (`wp.mesh_query_point_no_sign`) uses that radius;
+    no hit means the scaled distance is at least B. For w = h the distance is w times the
+    unscaled one, exactly. Otherwise, with f the unscaled foot, S f is a point of the scaled
+    wall, so r = |p - S f| bounds the scaled distance, and every triangle whose box meets the
+    unscaled box q +- (r'/w, r'/w, r'/h), r' = min(r, B), is scaled and its nearest point found
+    (`closest_point_on_triangle`): exact wherever the scaled distance is below B.
+
+    Sign. Where the foot lies inside a face and q - f is along that face's normal (the usual
+    case on the lumen side, where the wall is concave), the side of that face is the side of the
+    closed surface: nothing of the surface lies between q and its nearest point. Elsewhere (feet
+    on edges or vertices, and nodes with no wall within the band) three axis rays vote
+    (`_mesh_side_by_rays`), as Warp's ray-tracing sign does. S preserves inside and outside, so
+    the sign is taken once, at q.
     """
     inv = wp.vec3(1.0 / scale_w, 1.0 / scale_w, 1.0 / scale_h)
     scale = wp.vec3(scale_w, scale_w, scale_h)
+    band = field.mesh_band_mm
     q = wp.cw_mul(p, inv)
-    hit = wp.mesh_query_point_sign_winding_number(mesh, q, field.mesh_max_dist_mm, 2.0, 0.5)
+    # A relative slack of 1e-4 keeps "no hit" a proof of "at least B" through float32 rounding.
+    hit = wp.mesh_query_point_no_sign(mesh, q, band / wp.min(scale_w, scale_h) * 1.0001)
     if not hit.result:
-        return wp.vec4(0.0, 0.0, 0.0, field.band_mm)
+        return wp.vec4(0.0, 0.0, 0.0, _mesh_side_by_rays(mesh, q) * band)
     foot = wp.mesh_eval_position(mesh, hit.face, hit.u, hit.v)
     delta = q - foot
     length = wp.length(delta)
-    gradient = wp.mesh_eval_face_normal(mesh, hit.face)
+    face_normal = wp.mesh_eval_face_normal(mesh, hit.face)
+    along = wp.dot(delta, face_normal)
+    sign = wp.float32(0.0)
+    interior = hit.u > 0.0 and hit.v > 0.0 and 1.0 - hit.u - hit.v > 0.0
+    if interior and length > 1.0e-6 and wp.abs(along) >= 0.999 * length:
+        sign = wp.sign(along)
+    else:
+        sign = _mesh_side_by_rays(mesh, q)
+    gradient = face_normal * sign
     if length > 1.0e-6:
-        gradient = delta * (hit.sign / length)
+        gradient = delta * (sign / length)
     scaled_gradient = wp.cw_mul(gradient, inv)
-    stretch = wp.length(scaled_gradient)
-    normal = scaled_gradient / stretch
-    distance = hit.sign * length / stretch
-    reach = wp.length(p - wp.cw_mul(foot, scale))
-    if scale_w != scale_h and reach <= field.mesh_exact_band_mm:
-        box = wp.cw_mul(wp.vec3(reach, reach, reach), inv)
+    normal = scaled_gradient / wp.length(scaled_gradient)
+    distance = length * scale_w
+    if scale_w != scale_h:
+        best = wp.length(p - wp.cw_mul(foot, scale))
+        radius = wp.min(best, band)
+        box = wp.cw_mul(wp.vec3(radius, radius, radius), inv)
         query = wp.mesh_query_aabb(mesh, q - box, q + box)
         face = wp.int32(0)
-        best = reach
         best_point = wp.cw_mul(foot, scale)
         best_face = hit.face
         while wp.mesh_query_aabb_next(query, face):
@@ -415,12 +461,12 @@ def mesh_sdf_eval(field: SdfField, mesh: wp.uint64, scale_w: float, scale_h: flo
                 best = gap
                 best_point = point
                 best_face = face
-        distance = hit.sign * best
+        distance = best
         if best > 1.0e-6:
-            normal = (p - best_point) * (hit.sign / best)
+            normal = (p - best_point) * (sign / best)
         else:
             normal = wp.normalize(wp.cw_mul(wp.mesh_eval_face_normal(mesh, best_face), inv))
-    return wp.vec4(normal[0], normal[1], normal[2], wp.min(distance, field.band_mm))
+    return wp.vec4(normal[0], normal[1], normal[2], sign * wp.min(distance, band))
 
 
 @wp.func
@@ -619,10 +665,9 @@ class SdfFieldData:
     Mesh patients: `patient_mesh_vertices[i]` (V, 3) float mm and `patient_mesh_faces[i]` (F, 3)
     int, a closed, outward-wound lumen surface (`envs.anatomy.mesh_walls`), or None for an
     analytic patient; an empty tuple means every patient is analytic. A mesh patient owns no
-    segments and a 1 x 1 x 1 block table of -1. `mesh_max_dist_mm` bounds the BVH search: it
-    must exceed the deepest point of any lumen (its largest inscribed radius) plus the band.
-    Within `mesh_exact_band_mm` (scaled mm) of a mesh wall the scaled distance is exact, beyond
-    it first order (`mesh_sdf_eval`).
+    segments and a 1 x 1 x 1 block table of -1. Within `mesh_band_mm` (scaled mm, at most
+    `band_mm`) of a mesh wall the scaled distance is exact; beyond it the field is
+    +-`mesh_band_mm`, never more than the true distance (`mesh_sdf_eval`).
     """
 
     segment_start: np.ndarray
@@ -644,8 +689,7 @@ class SdfFieldData:
     patient_names: tuple[str, ...]
     patient_mesh_vertices: tuple = ()
     patient_mesh_faces: tuple = ()
-    mesh_max_dist_mm: float = 1.0e4
-    mesh_exact_band_mm: float = 3.0
+    mesh_band_mm: float = MESH_BAND_MM
 
     def mesh_of(self, patient: int) -> tuple[np.ndarray, np.ndarray] | None:
         """(vertices, faces) of a mesh patient, None for an analytic one."""
@@ -692,10 +736,10 @@ class SdfFieldData:
         num_analytic = sum(self.mesh_of(i) is None for i in range(num_patients))
         if num_analytic and num_segments == 0:
             raise ValueError(f"SDF field has {num_analytic} analytic patients but no segments")
-        if not (self.mesh_max_dist_mm > self.band_mm and math.isfinite(self.mesh_max_dist_mm)):
-            raise ValueError(f"mesh_max_dist_mm {self.mesh_max_dist_mm!r} must be finite and > band_mm")
-        if not (0.0 <= self.mesh_exact_band_mm <= 50.0):
-            raise ValueError(f"mesh_exact_band_mm {self.mesh_exact_band_mm!r} must be in [0, 50] mm")
+        if not (0.0 < self.mesh_band_mm <= self.band_mm):
+            raise ValueError(
+                f"mesh_band_mm {self.mesh_band_mm!r} must be in (0, band_mm = {self.band_mm!r}] mm"
+            )
         if num_segments > MAX_SEGMENTS:
             raise ValueError(f"{num_segments} segments exceed the {MAX_SEGMENTS} a list item can index")
         for name in ("segment_start", "segment_end"):
@@ -795,8 +839,7 @@ class SignedDistanceField:
             )
         field.cell_mm = float(data.cell_mm)
         field.band_mm = float(data.band_mm)
-        field.mesh_max_dist_mm = float(data.mesh_max_dist_mm)
-        field.mesh_exact_band_mm = float(data.mesh_exact_band_mm)
+        field.mesh_band_mm = float(data.mesh_band_mm)
         field.log_aspect_min = math.log(low)
         field.aspect_bins_per_log = data.num_aspect_bins / math.log(high / low) if high > low else 0.0
         field.num_aspect_bins = data.num_aspect_bins

@@ -35,6 +35,7 @@ import numpy as np
 from kernels.sdf import (
     BLOCK_CELLS,
     CELLS_PER_BLOCK,
+    MESH_BAND_MM,
     NUM_SLOTS,
     SLOT_BITS,
     SdfFieldData,
@@ -369,6 +370,7 @@ def build_field_data(
     band_mm: float = DEFAULT_BAND_MM,
     cell_mm: float = DEFAULT_CELL_MM,
     aspect_bins: int = DEFAULT_ASPECT_BINS,
+    mesh_band_mm: float | None = None,
     device=None,
 ) -> SdfFieldData:
     """Concatenate the segments, grids and candidate lists of several patients into one field.
@@ -376,6 +378,8 @@ def build_field_data(
     `device` is the Warp device that evaluates the bounds of the list build. A `LumenMesh`
     patient contributes its mesh and no segments (`kernels.sdf.SdfFieldData`); the analytic
     patients' arrays are the same as without it, up to the offsets of their block tables.
+    `mesh_band_mm` is the narrow band of the mesh walls (exact within it, +-band beyond it;
+    default `kernels.sdf.MESH_BAND_MM`, at most `band_mm`).
     """
     if not primitives:
         raise ValueError("build_field_data needs at least one patient")
@@ -445,28 +449,29 @@ def build_field_data(
         patient_mesh_faces=tuple(p.faces if m else None for p, m in zip(primitives, is_mesh, strict=True))
         if any(is_mesh)
         else (),
-        mesh_max_dist_mm=_mesh_max_dist_mm(primitives, band_mm),
+        mesh_band_mm=min(float(band_mm), MESH_BAND_MM) if mesh_band_mm is None else float(mesh_band_mm),
     )
     data.validate()
     return data
 
 
-def _mesh_max_dist_mm(primitives, band_mm: float) -> float:
-    """A BVH search radius that reaches the wall from anywhere in or near a mesh lumen.
-
-    Half the largest bounding-box extent of any mesh exceeds its deepest interior point; twice
-    the band covers a point at +band outside (scaled mm) at any scale down to 0.5.
-    """
-    reach = [0.5 * float(np.max(np.ptp(p.vertices, axis=0))) for p in primitives if isinstance(p, LumenMesh)]
-    return max(reach, default=0.0) + 2.0 * band_mm + 1.0
-
-
-def single_mesh_field(lumen: LumenMesh, scale=(1.0, 1.0), band_mm: float = DEFAULT_BAND_MM, device=None):
+def single_mesh_field(
+    lumen: LumenMesh, scale=(1.0, 1.0), band_mm: float = DEFAULT_BAND_MM, mesh_band_mm: float | None = None, device=None
+):
     """A `SignedDistanceField` of one mesh at one fixed scale (width, height), built on `device`.
 
     What the enclosure check (`envs.anatomy.mesh_walls.check_encloses`) and the mesh tests
     query; the simulator builds its many-patient field with `envs.anatomy.sdf.build_sdf_field`.
+    Its narrow band is the whole band unless `mesh_band_mm` says otherwise: the checks report
+    how far outside a centerline runs, up to `band_mm`, and cost little next to a simulation.
     """
     w, h = scale
-    data = build_field_data([lumen], width_range=(w, w), height_range=(h, h), band_mm=band_mm, device=device)
+    data = build_field_data(
+        [lumen],
+        width_range=(w, w),
+        height_range=(h, h),
+        band_mm=band_mm,
+        mesh_band_mm=band_mm if mesh_band_mm is None else mesh_band_mm,
+        device=device,
+    )
     return SignedDistanceField(data, device=device)

@@ -2,10 +2,10 @@
 
 A `Vasculature` may name a lumen mesh (`wall_mesh`: STL, OBJ, PLY or VTP, in the patient frame
 and in mm, like its centerlines). Its wall field is then the signed distance to that mesh,
-evaluated in Warp by `kernels.sdf.mesh_sdf_eval` from the mesh's BVH (nearest triangle) with
-the generalised winding number for the sign (Jacobson et al. 2013, "Robust inside-outside
-segmentation using generalized winding numbers", ACM TOG 32(4)). BENCHMARKS.md ("Mesh walls")
-measures this against a narrow-band grid sampled trilinearly, and says why the direct query won.
+evaluated in Warp by `kernels.sdf.mesh_sdf_eval` from the mesh's BVH (nearest triangle within
+a narrow band), signed by the side of the nearest face or, where that is ambiguous, by axis rays.
+BENCHMARKS.md ("Mesh walls") measures this against a grid sampled trilinearly, and says why the
+direct query won.
 
 Reading. STL, OBJ and PLY go through trimesh (https://trimesh.org), VTP through VTK's
 `vtkXMLPolyDataReader` (the optional `vtk` package). Any failure, and any mesh that is empty,

@@ -28,6 +28,7 @@ from envs.anatomy.mesh_walls import (
 )
 from envs.anatomy.sdf import build_sdf_field
 from envs.anatomy.vasculature import Vasculature, VasculatureError, Vessel
+from kernels.sdf import MESH_BAND_MM
 from tests.kernels.test_sdf import carotid_y
 
 DATA = Path(__file__).resolve().parent / "data"
@@ -103,6 +104,42 @@ def test_scaled_distance_matches_trimesh_on_the_scaled_mesh(lumen, scale):
     assert p99 <= P99_TOLERANCE_MM, f"scale {scale}: p99 error {p99:.4f} mm within 2 mm of the scaled wall"
     sure = np.abs(reference) > 1e-3
     assert np.all(np.sign(got[sure]) == np.sign(reference[sure])), f"scale {scale}: wrong signs"
+
+
+@pytest.mark.parametrize("scale", [(1.0, 1.0), (1.3, 0.7)])
+def test_narrow_band_is_exact_near_the_wall_and_a_signed_lower_bound_beyond(patient, lumen, scale):
+    """The simulator's mesh field (narrow band B = MESH_BAND_MM) against the float64 reference.
+
+    Near the wall (|reference| < B) it must be exact; beyond, on both sides, it must read +-B:
+    the right sign and never more than the true distance, so the solver's skip stays safe.
+    """
+    field = build_sdf_field([patient], device=DEVICE)
+    band = field.data.mesh_band_mm
+    assert band == MESH_BAND_MM < field.band_mm
+    w, h = scale
+    factors = np.array([w, w, h])
+    rng = np.random.default_rng(7)
+    mesh = trimesh.Trimesh(lumen.vertices, lumen.faces, process=False)
+    surface, face = trimesh.sample.sample_surface(mesh, 900, seed=7)
+    offset = np.concatenate([rng.uniform(-2.5, 2.5, 600), rng.uniform(2.5, 6.0, 300)])  # near; far outside
+    centerline = np.concatenate([v.points_mm for v in patient.vessels.values()])  # far inside (deep lumen)
+    points = np.concatenate([surface + mesh.face_normals[face] * offset[:, None], centerline]) * factors
+    reference = reference_signed_distance(lumen.vertices * factors, lumen.faces, points)
+    got, normal = field.query(points, 0, scale)
+    near = np.abs(reference) < band - 1e-3
+    far = np.abs(reference) > band + 1e-3
+    assert near.sum() > 300 and (far & (reference < 0)).sum() > 50 and (far & (reference > 0)).sum() > 50
+    error = np.abs(got - reference)
+    assert error[near].max() <= SCALED_NEAR_WALL_TOLERANCE_MM, (
+        f"scale {scale}: error up to {error[near].max():.2e} mm within the {band} mm band "
+        f"(tolerance {SCALED_NEAR_WALL_TOLERANCE_MM} mm)"
+    )
+    assert np.allclose(np.linalg.norm(normal[near], axis=1), 1.0, atol=1e-5)
+    sure = np.abs(reference) > 1e-3
+    assert np.all(np.sign(got[sure]) == np.sign(reference[sure])), f"scale {scale}: wrong signs"
+    excess = np.abs(got) - np.abs(reference)
+    assert excess.max() <= 1e-4, f"scale {scale}: |field| exceeds the true distance by {excess.max():.2e} mm"
+    assert np.allclose(np.abs(got[far]), band, atol=1e-5), f"scale {scale}: far points must read +-{band} mm"
 
 
 def test_mixed_batch_leaves_the_analytic_patient_unchanged(patient):
