@@ -121,3 +121,28 @@ def test_a_task_whose_window_no_longer_fits_is_refused_by_name(export):
     with pytest.raises(VasculatureError, match="task TIP no longer fits: 'right_external_carotid' was clipped"):
         clip_to_mesh(patient, lumen, tasks=[tip])
     clip_to_mesh(patient, lumen, tasks=[dataclasses.replace(tip, name="WIDE", target_window=(0.0, 1.0))])
+
+
+#: A task inside the fixture's sub-tree: common carotid -> internal carotid (the clipped vessel).
+RICA = "{name: RICA, start: right_common_carotid, target: right_internal_carotid}"
+
+
+def test_a_smoke_sac_trains_and_is_evaluated_in_the_clipped_patient(export, tmp_path):
+    """The clipped patient is usable as it is written: a smoke SAC trains in it, between its mesh
+    walls, on a task whose target vessel was clipped, and is evaluated there."""
+    from algos.study.report import run_evaluation
+    from algos.training import compose_config, train
+
+    clipped = tmp_path / "clipped.json"
+    load_vasculature(export, clip_to_mesh=True).save_json(clipped)
+    run_dir = tmp_path / "run"
+    overrides = ["algo=sac", "experiment=smoke", f"run_dir={run_dir}", f"env.patients=[{clipped}]"]
+    overrides += [f"task=[{RICA}]", "env.options.max_start_target_path_mm=null", "env.options.start_within_path_mm=30"]
+    overrides += ["training.total_steps=40", "training.steps_per_collect=10", "training.eval_episodes=2"]
+    overrides += ["logger.tensorboard=false", "logger.console=false"]
+    result = train(compose_config(overrides))
+    assert result["counters"]["env_steps"] == 40, result["counters"]
+    report = run_evaluation(tmp_path / "eval", [str(run_dir / "checkpoints" / "best.pt")], episodes=2, num_envs=2)
+    records = report["records"]["sac"]
+    assert len(records) == 2 and {r["task"] for r in records} == {"RICA"}, records
+    assert all(np.isfinite(r["episode_path_ratio"]) and r["episode_fault"] == 0 for r in records), records
