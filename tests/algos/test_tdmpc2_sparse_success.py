@@ -70,13 +70,15 @@ def data():
     return episodes(160, 11), episodes(64, 12)
 
 
-def trained_heads(data, **overrides):
+def trained_heads(data, width: int = 32, updates: int = UPDATES, seed: int = 0, **overrides):
+    """Train a small TD-MPC2 (`TdMpc2Config` overrides) on the training episodes; read its heads
+    along the test episodes (also `scripts/terminal_heads_ab.py`'s readout)."""
     (train_records, train_steps), (test_records, test_steps) = data
-    torch.manual_seed(0)
-    agent = TdMpc2Agent(small_tdmpc2(32, **overrides), 30, 4, 1)
+    torch.manual_seed(seed)
+    agent = TdMpc2Agent(small_tdmpc2(width, **overrides), 30, 4, 1)
     buffer = make_replay_buffer(20_000, 16, agent.sequence_length, 64)
     add_trajectories(buffer, train_steps, num_columns=16)
-    for _ in range(UPDATES):
+    for _ in range(updates):
         agent.update(sample_sequences(buffer, agent.sequence_length))
     predictions = [episode_predictions(agent, steps) for _, steps in split_episodes(test_records, test_steps)]
     joined = {key: np.concatenate([p[key] for p in predictions]) for key in predictions[0]}
